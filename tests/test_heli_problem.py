@@ -142,3 +142,38 @@ def test_landing_problem_has_no_map_exit(world, guide):
     p = landing(world, guide, centre=(tn, te))
     s = make_state(tn + 1950.0, te, 800.0, 0.0, 60.0, 80.0, 2000.0)
     assert step_one(p, s, Action.ACCELERATE)[3] == OUT_NONE
+
+
+def test_fused_descent_builds_the_same_tree_as_abts_generic_descent():
+    """The compiled `fused_descent` hook must follow ABT's `_descend` rule exactly: same generator,
+    same episodes, same tree, same statistics (including the first-action mode)."""
+    from planners.abt import ABTConfig, ABTPlanner, Budget
+    from planners.heli.bench import heli_setup
+
+    problem, cruise = heli_setup(seed=3)  # a cruise belief 3 km into scenario 1's first leg
+    particles = cruise.root_particles[:200]
+    config = ABTConfig(exploration=300.0, max_depth=12, leaf_value="zero", episodes_per_batch=16,
+                       observation_threshold=1.0)
+    planners = []
+    for fused in (True, False):
+        planner = ABTPlanner(problem, config, rng=np.random.default_rng(5), root_particles=particles)
+        planner._fused_descent = fused
+        planner.improve(Budget(episodes=400))
+        planner.improve(Budget(episodes=160), first_action=2)
+        planners.append(planner)
+    a, b = planners
+    assert a.num_nodes == b.num_nodes > 400
+    n = a.tree.size
+    for name in ("parent", "parent_action", "depth", "q_count"):
+        np.testing.assert_array_equal(getattr(a.tree, name)[:n], getattr(b.tree, name)[:n], err_msg=name)
+    # Floating values to rounding (the kernel normalises in place, numpy divides a copy).
+    for name in ("obs_rep", "q_sum"):
+        np.testing.assert_allclose(getattr(a.tree, name)[:n], getattr(b.tree, name)[:n], rtol=1e-12, atol=1e-9,
+                                   err_msg=name)
+    np.testing.assert_allclose(a.store.state[: a.store.size], b.store.state[: b.store.size], rtol=1e-12)
+    assert a.stats.model_steps_total == b.stats.model_steps_total
+    # Lookups through the compiled index after the fused path agree with brute force.
+    kids = a.index.children_of(a.tree.root, 2)
+    assert kids.shape[0] > 0 and np.all(a.tree.parent[kids] == a.tree.root)
+    assert set(kids.tolist()) == set(np.flatnonzero((a.tree.parent[:n] == a.tree.root)
+                                                    & (a.tree.parent_action[:n] == 2)).tolist())

@@ -13,6 +13,7 @@ import itertools
 
 import numpy as np
 
+from planners.abt.grid_kernels import grid_find_or_add, grid_rebuild
 from planners.abt.tree import BeliefTree
 
 
@@ -60,11 +61,14 @@ class DiscreteObservationIndex:
                 self._children[(p, a, key)] = node
 
 
-# Up to this many children of one (parent, action) are compared directly (one vectorised distance).
+# Up to this many children of one (parent, action) are compared directly (cheaper than visiting
+# up to 3^k - 1 neighbour cells); the grid serves the pairs with more.
 LINEAR_LOOKUP_MAX = 32
 
 
 class GridObservationIndex:
+    """Distance grouping of continuous observations; the lookups are compiled (grid_kernels.py)."""
+
     def __init__(self, scale: np.ndarray, threshold: float) -> None:
         if threshold <= 0:
             raise ValueError("observation threshold must be > 0")
@@ -72,12 +76,61 @@ class GridObservationIndex:
         self.threshold = float(threshold)
         k = self.scale.shape[0]
         offsets = np.array(list(itertools.product((-1, 0, 1), repeat=k)), dtype=np.int64)
-        self._offsets = offsets[np.any(offsets != 0, axis=1)]
-        self._cells: dict[tuple, list[int]] = {}
-        # Children of each (parent, action): a pair without children (every freshly expanded node)
-        # answers at once, and one with few children is checked directly, which is cheaper than
-        # visiting up to 3^k - 1 neighbour cells; the grid serves the pairs with many children.
-        self._kids: dict[tuple[int, int], list[int]] = {}
+        self.offsets = np.ascontiguousarray(offsets[np.any(offsets != 0, axis=1)])
+        self._node_capacity = 0
+        self._num_actions = 0
+        self._slots_used = 0
+        self._alloc_table(1024, k)
+
+    # ----- storage ---------------------------------------------------------------------------
+    def _alloc_table(self, capacity: int, k: int) -> None:
+        self.h_parent = np.zeros(capacity, dtype=np.int64)
+        self.h_action = np.zeros(capacity, dtype=np.int64)
+        self.h_cell = np.zeros((capacity, k), dtype=np.int64)
+        self.h_head = np.full(capacity, -1, dtype=np.int64)
+        self._slots_used = 0
+
+    def _alloc_nodes(self, capacity: int, num_actions: int) -> None:
+        self.kid_head = np.full((capacity, num_actions), -1, dtype=np.int64)
+        self.kid_count = np.zeros((capacity, num_actions), dtype=np.int64)
+        self.kid_next = np.full(capacity, -1, dtype=np.int64)
+        self.cell_next = np.full(capacity, -1, dtype=np.int64)
+        self._node_capacity, self._num_actions = capacity, num_actions
+
+    def reserve(self, tree: BeliefTree, new_nodes: int) -> None:
+        """Room for `new_nodes` more nodes in the tree and the index, hash load kept <= 1/2."""
+        if tree.size + new_nodes > tree.capacity:
+            tree.reserve(tree.size + new_nodes)
+        if self._node_capacity == 0:
+            self._alloc_nodes(tree.capacity, tree.num_actions)
+        elif tree.capacity > self._node_capacity:
+            n = self._node_capacity
+            old = (self.kid_head, self.kid_count, self.kid_next, self.cell_next)
+            self._alloc_nodes(tree.capacity, tree.num_actions)
+            for new, prev in zip((self.kid_head, self.kid_count, self.kid_next, self.cell_next), old):
+                new[:n] = prev[:n]
+        if 2 * (self._slots_used + new_nodes) > self.h_head.shape[0]:
+            capacity = self.h_head.shape[0]
+            while 2 * (self._slots_used + new_nodes) > capacity:
+                capacity *= 2
+            self._reindex(tree, capacity)
+
+    def _reindex(self, tree: BeliefTree, table_capacity: int) -> None:
+        self._alloc_table(table_capacity, self.scale.shape[0])
+        self._alloc_nodes(tree.capacity, tree.num_actions)
+        self._slots_used = grid_rebuild(tree.size, self.threshold, tree.obs_rep, tree.parent, tree.parent_action,
+                                        self.kid_head, self.kid_count, self.kid_next, self.cell_next,
+                                        self.h_parent, self.h_action, self.h_cell, self.h_head)
+
+    # ----- queries ---------------------------------------------------------------------------
+    def note_slots_used(self, slots: int) -> None:
+        """Compiled code that inserted through `grid_find_or_add` reports the slots it used."""
+        self._slots_used += int(slots)
+
+    def kernel_arrays(self) -> tuple:
+        """The index's arrays in `grid_find_or_add`'s order (after `reserve`)."""
+        return (self.kid_head, self.kid_count, self.kid_next, self.cell_next,
+                self.h_parent, self.h_action, self.h_cell, self.h_head)
 
     def normalise(self, observations: np.ndarray) -> np.ndarray:
         return observations / self.scale
@@ -87,70 +140,37 @@ class GridObservationIndex:
         z0 = self.normalise(np.asarray(observation, dtype=np.float64).reshape(1, -1))
         return np.sum((z - z0) ** 2, axis=1) <= self.threshold ** 2
 
-    def _nearest(self, tree: BeliefTree, candidates: list[int], z: np.ndarray) -> tuple[int, float]:
-        reps = tree.obs_rep[candidates]
-        d2 = np.sum((reps - z) ** 2, axis=1)
-        best = int(np.argmin(d2))
-        return candidates[best], float(d2[best])
-
-    def _lookup(self, tree, parent, action, z, cell, frac) -> int:
-        kids = self._kids.get((parent, action))
-        if not kids:
-            return -1
-        t2 = self.threshold ** 2
-        if len(kids) <= LINEAR_LOOKUP_MAX:
-            child, d2 = self._nearest(tree, kids, z)
-            return child if d2 <= t2 else -1
-        own = self._cells.get((parent, action, cell))
-        if own:
-            child, d2 = self._nearest(tree, own, z)
-            if d2 <= t2:
-                return child
-        # Squared distance from z to each neighbouring cell's box, in units of the cell size.
-        gap = np.where(self._offsets < 0, frac, np.where(self._offsets > 0, 1.0 - frac, 0.0))
-        reachable = np.flatnonzero(np.sum(gap * gap, axis=1) <= 1.0)
-        candidates: list[int] = []
-        for row in reachable.tolist():
-            key = tuple(c + o for c, o in zip(cell, self._offsets[row].tolist()))
-            found = self._cells.get((parent, action, key))
-            if found:
-                candidates.extend(found)
-        if candidates:
-            child, d2 = self._nearest(tree, candidates, z)
-            if d2 <= t2:
-                return child
-        return -1
+    def _run(self, tree: BeliefTree, parents, actions, z, add: bool) -> np.ndarray:
+        self.reserve(tree, parents.shape[0] if add else 0)
+        children, size, slots = grid_find_or_add(
+            np.ascontiguousarray(parents, dtype=np.int64), np.ascontiguousarray(actions, dtype=np.int64),
+            np.ascontiguousarray(z, dtype=np.float64), self.threshold, self.offsets, LINEAR_LOOKUP_MAX, add,
+            tree.obs_rep, tree.parent, tree.parent_action, tree.depth, tree.size,
+            *self.kernel_arrays())
+        tree.size = int(size)
+        self._slots_used += int(slots)
+        return children
 
     def find(self, tree: BeliefTree, parent: int, action: int, observation: np.ndarray) -> int:
-        z = self.normalise(np.asarray(observation, dtype=np.float64).reshape(1, -1))[0]
-        scaled = z / self.threshold
-        cell_f = np.floor(scaled)
-        return self._lookup(tree, parent, action, z, tuple(cell_f.astype(np.int64).tolist()), scaled - cell_f)
+        z = self.normalise(np.asarray(observation, dtype=np.float64).reshape(1, -1))
+        return int(self._run(tree, np.array([parent]), np.array([action]), z, add=False)[0])
 
     def find_or_add(self, tree: BeliefTree, parents: np.ndarray, actions: np.ndarray,
                     observations: np.ndarray) -> np.ndarray:
-        z = self.normalise(observations)
-        scaled = z / self.threshold
-        cell_f = np.floor(scaled)
-        frac = scaled - cell_f
-        cells = cell_f.astype(np.int64).tolist()
-        out = np.empty(parents.shape[0], dtype=np.int64)
-        for i, (p, a) in enumerate(zip(parents.tolist(), actions.tolist())):
-            cell = tuple(cells[i])
-            child = self._lookup(tree, p, a, z[i], cell, frac[i])
-            if child < 0:
-                child = tree.add_node(p, a, z[i])
-                self._cells.setdefault((p, a, cell), []).append(child)
-                self._kids.setdefault((p, a), []).append(child)
-            out[i] = child
-        return out
+        return self._run(tree, parents, actions, self.normalise(observations), add=True)
+
+    def children_of(self, parent: int, action: int) -> np.ndarray:
+        """Ids of the children of (parent, action), newest first."""
+        if self._node_capacity == 0 or self.kid_count[parent, action] == 0:
+            return np.zeros(0, dtype=np.int64)
+        out, c = [], int(self.kid_head[parent, action])
+        while c >= 0:
+            out.append(c)
+            c = int(self.kid_next[c])
+        return np.array(out, dtype=np.int64)
 
     def rebuild(self, tree: BeliefTree) -> None:
-        self._cells = {}
-        self._kids = {}
-        n = tree.size
-        cells = np.floor(tree.obs_rep[:n] / self.threshold).astype(np.int64).tolist()
-        for node, (p, a) in enumerate(zip(tree.parent[:n].tolist(), tree.parent_action[:n].tolist())):
-            if p >= 0:
-                self._cells.setdefault((p, a, tuple(cells[node])), []).append(node)
-                self._kids.setdefault((p, a), []).append(node)
+        capacity = 1024
+        while capacity < 2 * tree.size:
+            capacity *= 2
+        self._reindex(tree, capacity)

@@ -45,6 +45,8 @@ class ABTPlanner:
         self.rng = rng if rng is not None else np.random.default_rng()
         self.stats = ABTStats()
         self._leaf_mode = self._resolve_leaf_mode()
+        # The problem's compiled tree descent (same rule as `_descend`), for continuous observations.
+        self._fused_descent = has_hook(problem, "fused_descent") and not problem.observation_is_discrete
         if root_particles is None:
             root_particles = problem.sample_initial_states(num_initial_particles, self.rng)
         self.reset_root(root_particles)
@@ -185,11 +187,36 @@ class ABTPlanner:
 
     def _run_batch(self, m: int, first_action: int | None, report: ImproveReport) -> np.ndarray:
         """Sample `m` episodes in lockstep from the root; returns their tree depths."""
+        states = self._start_states[self.rng.integers(0, self._start_states.shape[0], size=m)]
+        if self._fused_descent:
+            scratch, steps = self.problem.fused_descent(states, self.tree, self.index, self.config,
+                                                        -1 if first_action is None else int(first_action), self.rng)
+        else:
+            scratch, steps = self._descend(states, first_action)
+        st, nd, ac, rw, te, lengths, leaf = scratch
+        report.model_steps += steps
+        leaf_values = np.zeros(m)
+        rows = np.flatnonzero(leaf)
+        if rows.shape[0]:
+            last = lengths[rows] - 1
+            values, steps = self._leaf_values(st[rows, last], self.config.max_depth - last)
+            leaf_values[rows] = values
+            report.model_steps += steps
+            report.rollout_steps += steps
+        self._store_and_backup(st, nd, ac, rw, te, lengths, leaf_values)
+        return lengths - 1
+
+    def _descend(self, states: np.ndarray, first_action: int | None) -> tuple[tuple, int]:
+        """The tree part of a batch: UCB1 down from the root, one batched model step per depth,
+        until each episode ends (terminal, expanded an untried action, or at the depth cap).
+
+        Returns the scratch rows (states, nodes, actions, rewards, terminal [m, depth+1], lengths
+        [m], leaf [m]: ended on a non-terminal state that needs a leaf value) and the model steps.
+        A problem with `fused_descent` does the same in one compiled call."""
         problem, tree, index, rng = self.problem, self.tree, self.index, self.rng
         depth_cap = self.config.max_depth
-        d = problem.state_dim
+        m, d = states.shape
         root = tree.root
-        states = self._start_states[rng.integers(0, self._start_states.shape[0], size=m)]
         st = np.empty((m, depth_cap + 1, d))
         nd = np.empty((m, depth_cap + 1), dtype=np.int64)
         ac = np.full((m, depth_cap + 1), -1, dtype=np.int64)
@@ -198,9 +225,10 @@ class ABTPlanner:
         st[:, 0] = states
         nd[:, 0] = root
         lengths = np.ones(m, dtype=np.int64)
+        leaf = np.zeros(m, dtype=np.bool_)
         active = np.arange(m)
         nodes = np.full(m, root, dtype=np.int64)
-        leaf_rows, leaf_states, leaf_remaining = [], [], []
+        steps = 0
         for t in range(depth_cap):
             if t == 0 and first_action is not None:
                 actions = np.full(m, first_action, dtype=np.int64)
@@ -210,30 +238,18 @@ class ABTPlanner:
                                                self.config.exploration, rng.random(active.shape[0]))
             next_states, observations, rewards, terminal = problem.step(states, actions, rng)
             children = index.find_or_add(tree, nodes, actions, observations)
-            report.model_steps += active.shape[0]
+            steps += active.shape[0]
             stop = record_step(t, active, actions, rewards, next_states, children, terminal, expanded,
                                st, nd, ac, rw, te, lengths, depth_cap)
             if stop.any():
-                leaf = stop & ~terminal
-                if leaf.any():
-                    leaf_rows.append(active[leaf])
-                    leaf_states.append(next_states[leaf])
-                    leaf_remaining.append(np.full(int(leaf.sum()), depth_cap - (t + 1)))
+                leaf[active[stop & ~terminal]] = True
                 keep = ~stop
                 active, states, nodes = active[keep], next_states[keep], children[keep]
                 if active.shape[0] == 0:
                     break
             else:
                 states, nodes = next_states, children
-        leaf_values = np.zeros(m)
-        if leaf_rows:
-            rows = np.concatenate(leaf_rows)
-            values, steps = self._leaf_values(np.concatenate(leaf_states), np.concatenate(leaf_remaining))
-            leaf_values[rows] = values
-            report.model_steps += steps
-            report.rollout_steps += steps
-        self._store_and_backup(st, nd, ac, rw, te, lengths, leaf_values)
-        return lengths - 1
+        return (st, nd, ac, rw, te, lengths, leaf), steps
 
     def _store_and_backup(self, st, nd, ac, rw, te, lengths, leaf_values) -> np.ndarray:
         ids = self.store.append_scratch(st, nd, ac, rw, te, lengths)

@@ -53,6 +53,11 @@ class BeliefTree:
         for new, prev in zip(self._arrays(), old):
             new[:n] = prev[:n]
 
+    def reserve(self, needed: int) -> None:
+        """Capacity for at least `needed` nodes (compiled code writes nodes in place)."""
+        if needed > self.capacity:
+            self._grow(needed)
+
     def add_node(self, parent: int, action: int, obs_rep: np.ndarray) -> int:
         n = self.size
         if n >= self.capacity:

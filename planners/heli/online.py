@@ -203,8 +203,7 @@ class OnlinePlanner:
         whole subtree planned while the action executed would be lost. The filter supplies the exact
         posterior (root particles are refreshed from it), so the tree only needs the nearest branch."""
         tree = self.abt.tree
-        n = tree.size
-        kids = np.flatnonzero((tree.parent[:n] == tree.root) & (tree.parent_action[:n] == action))
+        kids = self.abt.index.children_of(tree.root, action)
         if kids.shape[0] == 0:
             return observation
         scale = self.problem.observation_scale

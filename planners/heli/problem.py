@@ -24,7 +24,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planners.abt.observation_index import LINEAR_LOOKUP_MAX
 from planners.heli.config import HeliPOMDPConfig, SteeringParams
+from planners.heli.descent import descend_kernel
 from planners.heli.guide import GuideTable
 from planners.heli.kernels import (OUTCOME_NAMES, Q_CAN_LAND, Q_CAPTURE, Q_CEILING, Q_CLIMB, Q_COLLISION, Q_COUNT,
                                    Q_CRUISE, Q_DT, Q_FINAL_REWARD, Q_FUEL_BURN, Q_FUEL_OUT, Q_GAMMA, Q_GOAL,
@@ -224,6 +226,28 @@ class HeliPOMDP:
         return nxt, obs, rew, term, outcome
 
     # ----- hooks -------------------------------------------------------------------------------
+    def fused_descent(self, states, tree, index, config, first_action, rng):
+        """ABT's tree descent of one batch in one compiled call (planners/heli/descent.py)."""
+        self._check_zones()
+        m, depth_cap = states.shape[0], config.max_depth
+        index.reserve(tree, m * depth_cap)  # at most one new node per step
+        st = np.empty((m, depth_cap + 1, STATE_DIM))
+        nd = np.empty((m, depth_cap + 1), dtype=np.int64)
+        ac = np.empty((m, depth_cap + 1), dtype=np.int64)
+        rw = np.empty((m, depth_cap + 1))
+        te = np.empty((m, depth_cap + 1), dtype=np.bool_)
+        lengths = np.empty(m, dtype=np.int64)
+        leaf = np.empty(m, dtype=np.bool_)
+        size, slots, steps = descend_kernel(
+            np.ascontiguousarray(states, dtype=np.float64), tree.root, first_action, depth_cap,
+            config.exploration, tree.q_sum, tree.q_count, tree.pending, index.scale, index.threshold,
+            index.offsets, LINEAR_LOOKUP_MAX, tree.obs_rep, tree.parent, tree.parent_action, tree.depth,
+            tree.size, *index.kernel_arrays(), self.action_ids, self._rates, self._ctrl_sigma, self._obs_sigma,
+            rng, self._Q, self._W, self._L, self._G, st, nd, ac, rw, te, lengths, leaf)
+        tree.size = int(size)
+        index.note_slots_used(slots)
+        return (st, nd, ac, rw, te, lengths, leaf), int(steps)
+
     def heuristic_value(self, states: np.ndarray) -> np.ndarray:
         """Leaf value: one mission-guided rollout per state (compiled, noisy model, own generator),
         `rollout_depth` steps then the guide's value-to-go."""

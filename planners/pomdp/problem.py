@@ -68,12 +68,17 @@ class GenerativePOMDP(Protocol):
 #                                                          into the first such state)
 #   observation_likelihood(next_states, actions, observation[k]) -> float64 [N]
 #                                                          Z(o | s', a), for importance resampling
+#   fused_descent(states, tree, index, config, first_action, rng) -> (scratch, steps)
+#                                                          ABT's tree descent of one batch in one
+#                                                          compiled call (continuous observations;
+#                                                          see ABTPlanner._descend for the contract)
 OPTIONAL_HOOKS = (
     "rollout_policy",
     "rollout_values",
     "heuristic_value",
     "is_state_affected",
     "observation_likelihood",
+    "fused_descent",
 )
 
 
