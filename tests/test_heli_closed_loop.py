@@ -87,3 +87,19 @@ def test_controller_flies_scenario_1_on_the_real_terrain(real_terrain_path):
     options = MissionOptions(controller_only=True, belief=BeliefConfig(num_particles=1000))
     results = [MissionRun(world, options, seed=0, run=k).fly() for k in range(3)]
     assert all(r.success for r in results), [(r.outcome, r.steps) for r in results]
+
+
+def test_cli_jobs_fly_the_same_runs_in_worker_processes(tmp_path):
+    """--jobs 2: the runs go to worker processes; a run depends only on (seed, run), so the
+    (deterministic) controller-only runs match the serial ones line for line."""
+    lines = {}
+    for jobs in ("1", "2"):
+        out = tmp_path / f"runs{jobs}.jsonl"
+        cmd = [sys.executable, "-m", "companion.cli", "plan", "--scenario", "1", "--runs", "3", "--controller-only",
+               "--max-steps", "40", "--particles", "300", "--jobs", jobs, "--out", str(out)]
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr
+        assert json.loads(proc.stdout.strip().splitlines()[-1])["jobs"] == int(jobs)
+        rows = sorted((json.loads(line) for line in out.read_text().splitlines()), key=lambda r: r["run"])
+        lines[jobs] = [(r["run"], r["outcome"], r["steps"], r["discounted_reward"]) for r in rows]
+    assert lines["1"] == lines["2"] and [r[0] for r in lines["2"]] == [0, 1, 2]

@@ -44,6 +44,9 @@ def register(subparsers, positive_int, positive_float) -> None:
                    help="mission region of the belief: most particle mass (default) or the mean state (paper)")
     p.add_argument("--particles", type=positive_int, default=2000, metavar="N",
                    help="SIR belief particles (default 2000)")
+    p.add_argument("--jobs", type=positive_int, default=1, metavar="J",
+                   help="fly the runs in J worker processes at once (default 1); with --budget each run still "
+                        "plans for S seconds a step, so use at most one job per core")
     p.add_argument("--controller-only", action="store_true",
                    help="baseline: fly the rollout controller on the belief mean, no ABT")
     p.set_defaults(func=run_plan)
@@ -94,26 +97,32 @@ def run_plan(args: argparse.Namespace) -> int:
     results = []
     t0 = time.perf_counter()
     print(f"sm2p plan: scenario {args.scenario}, {args.runs} runs, "
-          f"{f'{args.episodes} episodes' if args.episodes else f'{args.budget:g} s'} per step -> {out}",
-          file=sys.stderr)
+          f"{f'{args.episodes} episodes' if args.episodes else f'{args.budget:g} s'} per step"
+          f"{f', {args.jobs} jobs' if args.jobs > 1 else ''} -> {out}", file=sys.stderr)
     print(f"{'run':>4} {'outcome':>12} {'steps':>6} {'disc.reward':>12} {'episodes/step':>14} {'seconds':>8}",
           file=sys.stderr)
     interrupted = False
     with out.open("a", encoding="utf-8") as fh:
+        def record(result) -> None:
+            results.append(result)
+            fh.write(json.dumps({"scenario": args.scenario, **json.loads(result.to_json())}) + "\n")
+            fh.flush()
+            print(f"{result.run:>4} {result.outcome:>12} {result.steps:>6} {result.discounted_reward:>12.1f} "
+                  f"{result.episodes_per_step:>14.0f} {result.seconds:>8.1f}", file=sys.stderr, flush=True)
+
         try:
-            for k in range(args.runs):
-                result = MissionRun(world, options, seed=args.seed, run=k).fly()
-                results.append(result)
-                fh.write(json.dumps({"scenario": args.scenario, **json.loads(result.to_json())}) + "\n")
-                fh.flush()
-                print(f"{k:>4} {result.outcome:>12} {result.steps:>6} {result.discounted_reward:>12.1f} "
-                      f"{result.episodes_per_step:>14.0f} {result.seconds:>8.1f}", file=sys.stderr, flush=True)
+            if args.jobs == 1:
+                for k in range(args.runs):
+                    record(MissionRun(world, options, seed=args.seed, run=k).fly())
+            else:
+                _fly_in_workers(args, options, record)
         except KeyboardInterrupt:
             interrupted = True
+    results.sort(key=lambda r: r.run)
     summary = summarize(results)
     line = {"command": "plan", "scenario": args.scenario, "guide": args.guide, "region": args.region,
             "budget_s": None if args.episodes else args.budget, "episodes_per_step_budget": args.episodes,
-            "seed": args.seed, **summary, "seconds": round(time.perf_counter() - t0, 1), "results_file": str(out),
+            "seed": args.seed, "jobs": args.jobs, **summary, "seconds": round(time.perf_counter() - t0, 1), "results_file": str(out),
             "interrupted": interrupted}
     if results:
         print(f"success {summary['success_rate']:.1%} of {summary['runs']} | mean steps {summary['mean_steps']:.1f} | "
@@ -123,3 +132,44 @@ def run_plan(args: argparse.Namespace) -> int:
     if interrupted:
         raise KeyboardInterrupt
     return 0
+
+
+# ----- worker processes ---------------------------------------------------------------------------
+# Each worker loads the world once (terrain and landing zones come from the cache) and flies whole
+# runs; a run's generators depend only on (seed, run), so which worker flies it does not matter.
+_WORKER: dict = {}
+
+
+def _worker_init(scenario: str, terrain: str | None, options) -> None:
+    import signal
+
+    from scenarios.world import load_world
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and stops the pool
+    _WORKER["world"] = load_world(scenario, terrain=terrain)
+    _WORKER["options"] = options
+
+
+def _worker_fly(seed_run: tuple[int, int]):
+    from planners.heli.mission import MissionRun
+
+    seed, run = seed_run
+    return MissionRun(_WORKER["world"], _WORKER["options"], seed=seed, run=run).fly()
+
+
+def _fly_in_workers(args, options, record) -> None:
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")  # fresh interpreters: no inherited threads or numba state
+    pool = ctx.Pool(args.jobs, initializer=_worker_init, initargs=(args.scenario, args.terrain, options))
+    finished = False
+    try:
+        for result in pool.imap_unordered(_worker_fly, [(args.seed, k) for k in range(args.runs)]):
+            record(result)
+        finished = True
+    finally:
+        if finished:
+            pool.close()
+        else:  # interrupted: the finished runs are on disk already; stop the runs in flight
+            pool.terminate()
+        pool.join()

@@ -38,6 +38,10 @@ class HeliPOMDPConfig:
     local_map_m: float = 4000.0
     # Rollouts beyond the tree: at most this many steps, then the value-to-go of the last state.
     rollout_depth: int = 40
+    # The landing problem's rollouts have no value-to-go at the end (see problem._make_q), so they
+    # must be long enough to show the landing: the controller needs 30-60 steps from the start of a
+    # pick-up on small zones; a rollout cut at 40 scores a good approach like a failed one.
+    landing_rollout_depth: int = 40
     # Continuous observation grouping (ABT): observations are divided by `observation_scale_sigmas`
     # times the sensor sigmas and grouped within a radius of 1. Six sigmas (60 m, 12 deg): the
     # observations after one action (sensor noise plus the belief's spread) fall into one or two
@@ -50,7 +54,7 @@ class HeliPOMDPConfig:
     def __post_init__(self) -> None:
         if not 0.0 < self.discount < 1.0:
             raise ValueError("discount must be in (0, 1)")
-        if self.local_map_m <= 0 or self.goal_radius_m <= 0 or self.rollout_depth < 0:
+        if self.local_map_m <= 0 or self.goal_radius_m <= 0 or self.rollout_depth < 0 or self.landing_rollout_depth < 0:
             raise ValueError("local_map_m and goal_radius_m must be > 0, rollout_depth >= 0")
 
     def as_dict(self) -> dict:

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -40,6 +40,10 @@ def default_abt_config() -> ABTConfig:
 @dataclass(frozen=True)
 class OnlineConfig:
     abt: ABTConfig = field(default_factory=default_abt_config)
+    # The landing problem's returns span 0..10,000 (land or not within the rollout) where the
+    # navigation problem's Q differences are ~10-100: its UCB constant must scale with that range,
+    # or one unlucky rollout of an action leaves it untried for good. None: the same as `abt`.
+    landing_exploration: float | None = None
     root_particles: int = 1000        # SIR particles given to a new tree's root
     refresh_particles: int = 300      # SIR particles added to the root after each update
     improve_chunk_s: float = 0.05     # the policy thread checks for the stop signal this often
@@ -73,7 +77,10 @@ class OnlinePlanner:
         mean = belief.mean()
         problem.recentre(float(mean[0]), float(mean[1]))
         cls = {"max": MaxBackupABTPlanner, "mean": ABTPlanner}[self.config.backup]
-        self.abt = cls(problem, self.config.abt, rng=self.rng,
+        abt_config = self.config.abt
+        if getattr(problem, "landing", False) and self.config.landing_exploration is not None:
+            abt_config = replace(abt_config, exploration=self.config.landing_exploration)
+        self.abt = cls(problem, abt_config, rng=self.rng,
                        root_particles=belief.sample(self.config.root_particles, self.rng))
         self.last_land_value = float("nan")  # Q(b, land) at the last decision of the landing problem
         self._threads: list[threading.Thread] = []

@@ -105,7 +105,8 @@ class HeliPOMDP:
         self.land_index = self._index_of[int(Action.LAND)] if self.landing else -1
         self.discount = self.config.discount
         self.observation_scale = self.model.noise.observation_sigmas() * self.config.observation_scale_sigmas
-        self.rollout_depth = self.config.rollout_depth if rollout_depth is None else int(rollout_depth)
+        default_depth = self.config.landing_rollout_depth if self.landing else self.config.rollout_depth
+        self.rollout_depth = default_depth if rollout_depth is None else int(rollout_depth)
         self._rates = self.model.vehicle.rates()
         self._ctrl_sigma = self.model.noise.control_sigmas()
         self._obs_sigma = self.model.noise.observation_sigmas()
