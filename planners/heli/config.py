@@ -41,7 +41,7 @@ class HeliPOMDPConfig:
     # The landing problem's rollouts have no value-to-go at the end (see problem._make_q), so they
     # must be long enough to show the landing: the controller needs 30-60 steps from the start of a
     # pick-up on small zones; a rollout cut at 40 scores a good approach like a failed one.
-    landing_rollout_depth: int = 40
+    landing_rollout_depth: int = 80
     # Continuous observation grouping (ABT): observations are divided by `observation_scale_sigmas`
     # times the sensor sigmas and grouped within a radius of 1. Six sigmas (60 m, 12 deg): the
     # observations after one action (sensor noise plus the belief's spread) fall into one or two

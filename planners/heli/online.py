@@ -42,8 +42,9 @@ class OnlineConfig:
     abt: ABTConfig = field(default_factory=default_abt_config)
     # The landing problem's returns span 0..10,000 (land or not within the rollout) where the
     # navigation problem's Q differences are ~10-100: its UCB constant must scale with that range,
-    # or one unlucky rollout of an action leaves it untried for good. None: the same as `abt`.
-    landing_exploration: float | None = None
+    # or one unlucky rollout of an action leaves it untried for good (scenario 3 at 2,000 episodes a
+    # step, 4 runs: 0 landings at 300, 3 at 3,000, 4 at 3,000 with 80-step rollouts). None: as `abt`.
+    landing_exploration: float | None = 3000.0
     root_particles: int = 1000        # SIR particles given to a new tree's root
     refresh_particles: int = 300      # SIR particles added to the root after each update
     improve_chunk_s: float = 0.05     # the policy thread checks for the stop signal this often
