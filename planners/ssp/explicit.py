@@ -113,11 +113,7 @@ def q_values(model, sid, values, act, cost, ostart, osid, oprob, q):
 def greedy_actions(model, sids, values, max_actions, out_action, out_value):
     """Greedy action and its Q for each state (-1 / 0 for goals; -1 / NaN if a successor is unknown).
     Ties go to the lowest action id, which is the order the sweep uses too."""
-    act = np.empty(max_actions, np.int64)
-    cost = np.empty(max_actions, np.float64)
-    ostart = np.empty(max_actions + 1, np.int64)
-    osid = np.empty(max_actions * 6, np.int64)
-    oprob = np.empty(max_actions * 6, np.float64)
+    act, cost, ostart, osid, oprob = buffers(max_actions)
     q = np.empty(max_actions, np.float64)
     for idx in range(sids.shape[0]):
         na = q_values(model, sids[idx], values, act, cost, ostart, osid, oprob, q)
@@ -146,11 +142,7 @@ def reachable_states(model, start, n_states, max_actions):
     """All states reachable from `start` under any action (breadth first), in discovery order."""
     seen = np.zeros(n_states, dtype=np.bool_)
     queue = np.empty(1024, dtype=np.int64)
-    act = np.empty(max_actions, np.int64)
-    cost = np.empty(max_actions, np.float64)
-    ostart = np.empty(max_actions + 1, np.int64)
-    osid = np.empty(max_actions * 6, np.int64)
-    oprob = np.empty(max_actions * 6, np.float64)
+    act, cost, ostart, osid, oprob = buffers(max_actions)
     head = 0
     tail = 0
     queue[tail] = start
@@ -173,8 +165,9 @@ def reachable_states(model, start, n_states, max_actions):
     return queue[:tail].copy()
 
 
-def buffers(max_actions: int) -> tuple[np.ndarray, ...]:
-    """Scratch arrays for `expand_state` / `q_values` sized for the problem."""
+@njit(cache=True)
+def buffers(max_actions):
+    """Scratch arrays (act, cost, ostart, osid, oprob) for `expand_state` / `q_values`."""
     return (np.empty(max_actions, np.int64), np.empty(max_actions, np.float64),
             np.empty(max_actions + 1, np.int64), np.empty(max_actions * MAX_OUTCOMES, np.int64),
             np.empty(max_actions * MAX_OUTCOMES, np.float64))

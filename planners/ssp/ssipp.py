@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from planners.ssp.explicit import expand_state, greedy_actions, q_values
+from planners.ssp.explicit import buffers, expand_state, greedy_actions, q_values
 from planners.ssp.heuristics import Heuristic
 from planners.ssp.model import MissionSSP, MissionState
 from planners.ssp.policy import Policy
@@ -41,11 +41,7 @@ def _short_sighted_states(model, root, depth, solved, mark, stamp, where, max_ac
     n_m = model[3]
     n_v = model[2]
     goal = model[19]
-    act = np.empty(max_actions, np.int64)
-    cost = np.empty(max_actions, np.float64)
-    ostart = np.empty(max_actions + 1, np.int64)
-    osid = np.empty(max_actions * 6, np.int64)
-    oprob = np.empty(max_actions * 6, np.float64)
+    act, cost, ostart, osid, oprob = buffers(max_actions)
     states = np.empty(256, np.int64)
     states[0] = root
     mark[root] = stamp
@@ -83,11 +79,7 @@ def _solve_short_sighted(model, interior, values, solved, epsilon, max_sweeps, m
     n_m = model[3]
     n_v = model[2]
     goal = model[19]
-    act = np.empty(max_actions, np.int64)
-    cost = np.empty(max_actions, np.float64)
-    ostart = np.empty(max_actions + 1, np.int64)
-    osid = np.empty(max_actions * 6, np.int64)
-    oprob = np.empty(max_actions * 6, np.float64)
+    act, cost, ostart, osid, oprob = buffers(max_actions)
     q = np.empty(max_actions, np.float64)
     backups = 0
     for _ in range(max_sweeps):
@@ -117,11 +109,7 @@ def _simulate(model, root, values, solved, mark, stamp, where, n_interior, unifo
     n_m = model[3]
     n_v = model[2]
     goal = model[19]
-    act = np.empty(max_actions, np.int64)
-    cost = np.empty(max_actions, np.float64)
-    ostart = np.empty(max_actions + 1, np.int64)
-    osid = np.empty(max_actions * 6, np.int64)
-    oprob = np.empty(max_actions * 6, np.float64)
+    act, cost, ostart, osid, oprob = buffers(max_actions)
     q = np.empty(max_actions, np.float64)
     path = np.empty(uniforms.shape[0], np.int64)
     n = 0
@@ -175,11 +163,7 @@ def _check_solved(model, root, values, solved, epsilon, mark, stamp, max_actions
     n_m = model[3]
     n_v = model[2]
     goal = model[19]
-    act = np.empty(max_actions, np.int64)
-    cost = np.empty(max_actions, np.float64)
-    ostart = np.empty(max_actions + 1, np.int64)
-    osid = np.empty(max_actions * 6, np.int64)
-    oprob = np.empty(max_actions * 6, np.float64)
+    act, cost, ostart, osid, oprob = buffers(max_actions)
     q = np.empty(max_actions, np.float64)
     if solved[root]:
         return 1, 0

@@ -11,7 +11,7 @@ import time
 import numpy as np
 from numba import njit
 
-from planners.ssp.explicit import expand_state, greedy_actions, reachable_states
+from planners.ssp.explicit import buffers, expand_state, greedy_actions, reachable_states
 from planners.ssp.model import MissionSSP, MissionState
 from planners.ssp.policy import Policy
 
@@ -22,11 +22,7 @@ def _build_tables(model, states, n_states, max_actions):
     local = np.full(n_states, -1, np.int64)
     for i in range(states.shape[0]):
         local[states[i]] = i
-    act = np.empty(max_actions, np.int64)
-    cost = np.empty(max_actions, np.float64)
-    ostart = np.empty(max_actions + 1, np.int64)
-    osid = np.empty(max_actions * 6, np.int64)
-    oprob = np.empty(max_actions * 6, np.float64)
+    act, cost, ostart, osid, oprob = buffers(max_actions)
     n_act = 0
     n_out = 0
     for i in range(states.shape[0]):
