@@ -10,6 +10,7 @@ import pytest
 
 from planners.belief import BeliefConfig
 from planners.heli.mission import MissionOptions, MissionRun, place_blocking_zone
+from scenarios.helicopter import Action
 from scenarios.world import load_world
 
 FAST = dict(budget_s=None, budget_episodes=256, belief=BeliefConfig(num_particles=800))
@@ -103,3 +104,12 @@ def test_cli_jobs_fly_the_same_runs_in_worker_processes(tmp_path):
         rows = sorted((json.loads(line) for line in out.read_text().splitlines()), key=lambda r: r["run"])
         lines[jobs] = [(r["run"], r["outcome"], r["steps"], r["discounted_reward"]) for r in rows]
     assert lines["1"] == lines["2"] and [r[0] for r in lines["2"]] == [0, 1, 2]
+
+
+def test_a_failed_landing_records_why(world1):
+    run = MissionRun(world1, MissionOptions(**FAST), seed=0, run=0)
+    zone = run.guide.mission_action(run.belief.particles).zone_id  # the first leg's target zone
+    run.truth[4] = 25.0  # too fast, wherever it is
+    _, reward, outcome = run._truth_step(Action.LAND, zone, 7)
+    assert outcome == "land_failed" and reward == MissionOptions().pomdp.rewards.land_failure
+    assert run.events[-1].startswith("t=7: land failed:") and "25.0 m/s" in run.events[-1]

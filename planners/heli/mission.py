@@ -235,7 +235,7 @@ class MissionRun:
         return zones, changed
 
     # ----- the truth ----------------------------------------------------------------------------
-    def _truth_step(self, action: Action, zone: int) -> tuple[np.ndarray, float, str]:
+    def _truth_step(self, action: Action, zone: int, t: int) -> tuple[np.ndarray, float, str]:
         """(next true state, reward, outcome) with the same reward rules as the POMDPs."""
         w, c, rw = self.world, self.options.pomdp, self.options.pomdp.rewards
         s = self.truth
@@ -244,6 +244,9 @@ class MissionRun:
             over = zone >= 0 and bool(w.landing_zones.locator(zone).contains(s[0], s[1]))
             if over and s[2] - ground <= c.land_max_agl_m and s[SPEED] < c.land_max_speed_mps:
                 return s.copy(), rw.land_success, "landed"
+            # Why, for the campaign's record (the belief believed otherwise).
+            self.events.append(f"t={t}: land failed: {s[2] - ground:.1f} m above the ground, {s[SPEED]:.1f} m/s, "
+                               f"{'over' if over else 'not over'} the zone")
             return s.copy(), rw.land_failure, "land_failed"
         nxt = w.model.step(s[None, :], int(action), self.truth_rng)[0]
         r = rw.step + (rw.above_ceiling if nxt[2] > nxt[CEILING] else 0.0)
@@ -303,7 +306,7 @@ class MissionRun:
                                        "agl": round(float(self.truth[2] - self.world.terrain.surface(*self.truth[:2])), 1)})
                 if not o.controller_only and env_action != Action.LAND:
                     planner.begin(action_index, o.budget())
-                nxt, r, outcome = self._truth_step(env_action, mission_action.zone_id)
+                nxt, r, outcome = self._truth_step(env_action, mission_action.zone_id, t)
                 if o.trace:
                     self.trace[-1].update(reward=r, outcome=outcome)
                 disc += weight * r
