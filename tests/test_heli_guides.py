@@ -97,3 +97,26 @@ def test_roadmap_guide_follows_the_policy(world):
     guide.on_zones([zone], at_victim)
     assert guide.planner.graph.n_edges == 3
     assert guide.leg_path(deliver, at_victim[0]).shape == (2, 2)
+
+
+def test_cost_to_go_counts_the_descent_into_the_goal_area(world):
+    """A state high over the hospital is not 'there': the value-to-go must include the descent to the
+    goal sphere's entry height (measured: without it the planner arrived 400 m too high and circled
+    for up to 200 steps)."""
+    from planners.heli.straight_line import goal_entry_top
+    from planners.heli.guide import GuideTable
+
+    h = world.hospital
+    guide = StraightLineGuide.plan(world, np.array([h.north - 3000.0, h.east, 400.0]), [], room=0)
+    table = guide.table(guide.mission_action(np.array([[h.north - 3000.0, h.east, 400.0, 0, 60, 80, 800]])))
+    top = goal_entry_top(world, guide.pomdp)
+    assert table.final_top_m == pytest.approx(top) and top < h.elevation + guide.pomdp.goal_radius_m
+    v = world.model.vehicle
+    low = np.array([[h.north - 300.0, h.east, top - 100.0]])
+    high = np.array([[h.north - 300.0, h.east, top + 600.0]])
+    s_low = table.steps_to_go(low, guide.steering.cruise_speed_mps, v.climb_rate, v.dt_s)[0]
+    s_high = table.steps_to_go(high, guide.steering.cruise_speed_mps, v.climb_rate, v.dt_s)[0]
+    assert s_low < 3.0
+    assert s_high == pytest.approx(600.0 / (v.climb_rate * v.dt_s))
+    unlimited = GuideTable(table.sites, table.targets, table.landing, table.ctg_steps)
+    assert unlimited.steps_to_go(high, guide.steering.cruise_speed_mps, v.climb_rate, v.dt_s)[0] < 3.0

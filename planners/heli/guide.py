@@ -36,6 +36,10 @@ class GuideTable:
     final_reward: float = 0.0  # reward collected at the end of the objective (goal or landing)
     landing_zone_id: int = -1  # the target landing zone of the landing sites (-1: none)
     capture_m: float = 30.0    # landing: horizontal distance to the touchdown point that counts as "there"
+    # The highest altitude (m MSL) from which the objective can be completed: the goal sphere is
+    # entered at most this high, a landing needs the aircraft this low over the zone. A state above
+    # it needs the descent too, which can be flown on the way (inf: no limit).
+    final_top_m: float = np.inf
 
     def __post_init__(self) -> None:
         s = np.ascontiguousarray(self.sites, dtype=np.float64).reshape(-1, 3)
@@ -70,7 +74,8 @@ class GuideTable:
         """Expected steps from each state to the end of the objective (what the rollouts' value-to-go uses)."""
         pts = np.ascontiguousarray(states[:, :3], dtype=np.float64)
         out = np.empty(pts.shape[0])
-        steps_to_go_kernel(self.sites, self.ctg_steps, self.metric_3d, pts, cruise_mps, climb_mps, dt_s, out)
+        steps_to_go_kernel(self.sites, self.ctg_steps, self.metric_3d, self.final_top_m, pts, cruise_mps, climb_mps,
+                           dt_s, out)
         return out
 
 
@@ -99,18 +104,20 @@ def regions_kernel(sites, metric_3d, points, out):
 
 
 @njit(cache=True, inline="always")
-def steps_to_go_one(sites, ctg_steps, metric_3d, n, e, h, cruise_mps, climb_mps, dt_s):
-    """Steps from (n, e, h) to the end of the objective: to the region's site, then the site's own."""
+def steps_to_go_one(sites, ctg_steps, metric_3d, top, n, e, h, cruise_mps, climb_mps, dt_s):
+    """Steps from (n, e, h) to the end of the objective: to the region's site, then the site's own;
+    at least the steps of the descent to `top` (flown on the way, so a maximum, not a sum)."""
     i, _ = nearest_site(sites, metric_3d, n, e, h)
     horizontal = np.hypot(sites[i, 0] - n, sites[i, 1] - e)
     climb = max(sites[i, 2] - h, 0.0)
-    return ctg_steps[i] + max(horizontal / (cruise_mps * dt_s), climb / (climb_mps * dt_s))
+    steps = ctg_steps[i] + max(horizontal / (cruise_mps * dt_s), climb / (climb_mps * dt_s))
+    return max(steps, (h - top) / (climb_mps * dt_s))
 
 
 @njit(cache=True)
-def steps_to_go_kernel(sites, ctg_steps, metric_3d, points, cruise_mps, climb_mps, dt_s, out):
+def steps_to_go_kernel(sites, ctg_steps, metric_3d, top, points, cruise_mps, climb_mps, dt_s, out):
     for k in range(points.shape[0]):
-        out[k] = steps_to_go_one(sites, ctg_steps, metric_3d, points[k, 0], points[k, 1], points[k, 2],
+        out[k] = steps_to_go_one(sites, ctg_steps, metric_3d, top, points[k, 0], points[k, 1], points[k, 2],
                                  cruise_mps, climb_mps, dt_s)
 
 

@@ -26,7 +26,7 @@ from scenarios.obstacles import obstacle_clearance
 (Q_GAMMA, Q_STEP, Q_CEILING, Q_COLLISION, Q_GOAL, Q_LAND_OK, Q_LAND_FAIL, Q_FUEL_OUT,
  Q_GOAL_N, Q_GOAL_E, Q_GOAL_H, Q_GOAL_R, Q_GOAL_ON, Q_LAND_AGL, Q_LAND_SPEED,
  Q_MAP_N, Q_MAP_E, Q_MAP_HALF, Q_FINAL_REWARD, Q_CAPTURE, Q_CAN_LAND, Q_METRIC_3D, Q_RADIUS,
- Q_CRUISE, Q_CLIMB, Q_DT, Q_VMAX, Q_FUEL_BURN, Q_TAIL, Q_COUNT) = range(30)
+ Q_CRUISE, Q_CLIMB, Q_DT, Q_VMAX, Q_FUEL_BURN, Q_TAIL, Q_FINAL_TOP, Q_COUNT) = range(31)
 
 # Why an episode ended (diagnostics, tests, the closed loop's failure reasons).
 OUT_NONE, OUT_COLLISION, OUT_GOAL, OUT_LANDED, OUT_LAND_FAILED, OUT_FUEL, OUT_MAP_EXIT = range(7)
@@ -60,7 +60,8 @@ def hit_codes(points, W, radius):
 @njit(cache=True, fastmath=True, inline="always")
 def value_to_go(n, e, h, Q, G):
     sites, targets, landing, ctg = G
-    steps = steps_to_go_one(sites, ctg, Q[Q_METRIC_3D] > 0.5, n, e, h, Q[Q_CRUISE], Q[Q_CLIMB], Q[Q_DT])
+    steps = steps_to_go_one(sites, ctg, Q[Q_METRIC_3D] > 0.5, Q[Q_FINAL_TOP], n, e, h, Q[Q_CRUISE], Q[Q_CLIMB],
+                            Q[Q_DT])
     return discounted_value(steps, Q[Q_GAMMA], Q[Q_STEP], Q[Q_FINAL_REWARD])
 
 

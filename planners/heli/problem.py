@@ -29,7 +29,7 @@ from planners.heli.config import HeliPOMDPConfig, SteeringParams
 from planners.heli.descent import descend_kernel
 from planners.heli.guide import GuideTable
 from planners.heli.kernels import (OUTCOME_NAMES, Q_CAN_LAND, Q_CAPTURE, Q_CEILING, Q_CLIMB, Q_COLLISION, Q_COUNT,
-                                   Q_CRUISE, Q_DT, Q_FINAL_REWARD, Q_FUEL_BURN, Q_FUEL_OUT, Q_GAMMA, Q_GOAL,
+                                   Q_CRUISE, Q_DT, Q_FINAL_REWARD, Q_FINAL_TOP, Q_FUEL_BURN, Q_FUEL_OUT, Q_GAMMA, Q_GOAL,
                                    Q_GOAL_E, Q_GOAL_H, Q_GOAL_N, Q_GOAL_ON, Q_GOAL_R, Q_LAND_AGL, Q_LAND_FAIL,
                                    Q_LAND_OK, Q_LAND_SPEED, Q_MAP_E, Q_MAP_HALF, Q_MAP_N, Q_METRIC_3D, Q_RADIUS,
                                    Q_STEP, Q_TAIL, Q_VMAX, hit_codes, policy_kernel, rollout_kernel, step_kernel)
@@ -148,6 +148,7 @@ class HeliPOMDP:
         # the controller tens of steps; the rollouts themselves must show the landing.
         q[Q_TAIL] = 0.0 if self.landing else 1.0
         q[Q_FINAL_REWARD] = self.table.final_reward
+        q[Q_FINAL_TOP] = self.table.final_top_m
         q[Q_CAPTURE] = self.table.capture_m
         q[Q_CAN_LAND] = 1.0 if self.landing else 0.0
         q[Q_METRIC_3D] = 1.0 if self.table.metric_3d else 0.0
@@ -168,6 +169,7 @@ class HeliPOMDP:
         self._G = guide_arrays(table)
         if hasattr(self, "_Q"):
             self._Q[Q_FINAL_REWARD] = table.final_reward
+            self._Q[Q_FINAL_TOP] = table.final_top_m
             self._Q[Q_CAPTURE] = table.capture_m
             self._Q[Q_METRIC_3D] = 1.0 if table.metric_3d else 0.0
 

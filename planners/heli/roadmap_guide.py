@@ -20,7 +20,7 @@ import numpy as np
 
 from planners.heli.config import HeliPOMDPConfig, SteeringParams
 from planners.heli.guide import GuideTable, MissionAction
-from planners.heli.straight_line import pickup_leg
+from planners.heli.straight_line import goal_entry_top, pickup_leg
 from scenarios.helicopter import CEILING, FUEL
 
 
@@ -118,8 +118,11 @@ class RoadmapGuide:
         ctg = np.where(finite, values, worst) / self.world.model.vehicle.dt_s
         rewards = self.pomdp.rewards
         final = rewards.goal if action.kind == "deliver" else rewards.land_success
+        # The SSP's values already climb and descend along the (3-D) roadmap; the goal sphere's entry
+        # height still bounds a deliver leg flown above the vertices.
+        top = goal_entry_top(self.world, self.pomdp) if action.kind == "deliver" else np.inf
         return GuideTable(self.positions, targets, landing, np.maximum(ctg, 0.0), metric_3d=True,
-                          final_reward=final, landing_zone_id=zone_id, capture_m=capture)
+                          final_reward=final, landing_zone_id=zone_id, capture_m=capture, final_top_m=top)
 
     def target_for(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return self.table(self.mission_action(states)).target_for(states)

@@ -180,10 +180,21 @@ def build_leg_table(world, leg: Leg, mode: str, config: StraightLineConfig, pomd
         landing = near
         targets[near] = objective
         final = rewards.land_success
+        # The touchdown point is `final_clearance_m` above the zone; land needs <= land_max_agl_m.
+        top = objective[2] - steering.final_clearance_m + pomdp.land_max_agl_m
     else:
         final = rewards.goal
+        top = goal_entry_top(world, pomdp)
     return GuideTable(sites, targets, landing, ctg, metric_3d=False, final_reward=final,
-                      landing_zone_id=leg.zone_id if leg.kind == "pickup" else -1, capture_m=leg.capture_m)
+                      landing_zone_id=leg.zone_id if leg.kind == "pickup" else -1, capture_m=leg.capture_m,
+                      final_top_m=float(top))
+
+
+def goal_entry_top(world, pomdp: HeliPOMDPConfig) -> float:
+    """How high the goal sphere (radius r around the hospital's ground point) is entered at most:
+    r / sqrt(2) above the hospital, i.e. on its 45-degree line -- higher, the entry point lies
+    almost over the hospital and the approach must still descend."""
+    return float(world.hospital.elevation + pomdp.goal_radius_m / np.sqrt(2.0))
 
 
 def detour_leg(world, leg: Leg, config: StraightLineConfig) -> Leg:
