@@ -29,8 +29,8 @@ from planners.heli.config import HeliPOMDPConfig, SteeringParams
 from planners.heli.descent import descend_kernel
 from planners.heli.guide import GuideTable
 from planners.heli.kernels import (OUTCOME_NAMES, Q_CAN_LAND, Q_CAPTURE, Q_CEILING, Q_CLIMB, Q_COLLISION, Q_COUNT,
-                                   Q_CRUISE, Q_DT, Q_FINAL_REWARD, Q_FINAL_TOP, Q_FUEL_BURN, Q_FUEL_OUT, Q_GAMMA, Q_GOAL,
-                                   Q_GOAL_E, Q_GOAL_H, Q_GOAL_N, Q_GOAL_ON, Q_GOAL_R, Q_LAND_AGL, Q_LAND_FAIL,
+                                   Q_CRUISE, Q_DT, Q_FINAL_REWARD, Q_FINAL_TOP, Q_FUEL_BURN, Q_FUEL_OUT, Q_GAMMA,
+                                   Q_GOAL, Q_GOAL_E, Q_GOAL_H, Q_GOAL_N, Q_GOAL_ON, Q_GOAL_R, Q_LAND_AGL, Q_LAND_FAIL,
                                    Q_LAND_OK, Q_LAND_SPEED, Q_MAP_E, Q_MAP_HALF, Q_MAP_N, Q_METRIC_3D, Q_RADIUS,
                                    Q_STEP, Q_TAIL, Q_VMAX, hit_codes, policy_kernel, rollout_kernel, step_kernel)
 from planners.pomdp.problem import StepResult
