@@ -177,3 +177,26 @@ def test_fused_descent_builds_the_same_tree_as_abts_generic_descent():
     assert kids.shape[0] > 0 and np.all(a.tree.parent[kids] == a.tree.root)
     assert set(kids.tolist()) == set(np.flatnonzero((a.tree.parent[:n] == a.tree.root)
                                                     & (a.tree.parent_action[:n] == 2)).tolist())
+
+
+def test_max_backup_planner_stores_the_episodes_it_sampled():
+    """MaxBackupABTPlanner writes each batch through the compiled scratch writer: the stored episodes
+    are contiguous, start at the root, and their entries are the states and actions of the tree."""
+    from planners.abt import Budget
+    from planners.heli.bench import heli_setup
+
+    _, planner = heli_setup(seed=2)
+    planner.improve(Budget(episodes=320))
+    store, tree = planner.store, planner.tree
+    ids = store.live_episode_ids()
+    assert ids.shape[0] == 320
+    starts, lengths = store.ep_start[ids], store.ep_length[ids]
+    assert np.all(starts[1:] == starts[:-1] + lengths[:-1])          # contiguous, in order
+    assert np.all(store.node[starts] == tree.root)
+    for s, n in zip(starts[:40].tolist(), lengths[:40].tolist()):
+        nodes = store.node[s:s + n]
+        assert np.all(tree.parent[nodes[1:]] == nodes[:-1])          # each entry a child of the one before
+        assert np.all(tree.parent_action[nodes[1:]] == store.action[s:s + n - 1])
+        assert store.action[s + n - 1] == -1
+    q, counts = planner.action_values()
+    assert counts.sum() == 320 and np.all(np.isfinite(q[counts > 0]))

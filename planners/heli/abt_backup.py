@@ -51,11 +51,8 @@ class MaxBackupABTPlanner(ABTPlanner):
     """ABTPlanner whose episodes credit Bellman (max) backups instead of their sampled returns."""
 
     def _store_and_backup(self, st, nd, ac, rw, te, lengths, leaf_values) -> np.ndarray:
-        width = int(lengths.max())
-        valid = np.arange(width)[None, :] < lengths[:, None]
         store, tree = self.store, self.tree
-        ids = store.append(st[:, :width][valid], nd[:, :width][valid], ac[:, :width][valid],
-                           rw[:, :width][valid], te[:, :width][valid], lengths)
+        ids = store.append_scratch(st, nd, ac, rw, te, lengths)
         backup_max_returns(store.ep_start[ids], store.ep_length[ids], store.node, store.action, store.reward,
                            store.ret, leaf_values, tree.q_sum, tree.q_count, self.problem.discount)
         return ids
