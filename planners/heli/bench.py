@@ -4,7 +4,8 @@
 heli_steps_per_s: scenario 1's world, the navigation problem of the first leg (start -> Victim #1's
 landing zone, straight-line guide), a belief of 1,000 particles around a cruise state 3 km into the
 leg (60 m/s, 300 m MSL); ABT (max-backup, the on-line planner's settings) improves for
-`HELI_SECONDS` after a warm-up; the steps are ABT's tree steps plus the rollout kernel's steps.
+`HELI_SECONDS` after a warm-up, on HELI_REPEATS fresh trees (the median is reported, with min and
+max); the steps are ABT's tree steps plus the rollout kernel's steps.
 
 belief_update_ms: 5,000 particles propagated through one action, then `update(observation)` --
 reweighting by eq. 3 and systematic resampling (forced: ESS threshold 1.0), median of 50.
@@ -19,6 +20,7 @@ import numpy as np
 from planners.abt import Budget
 
 HELI_SECONDS = 3.0
+HELI_REPEATS = 3
 BELIEF_PARTICLES = 5000
 
 
@@ -46,22 +48,33 @@ def heli_setup(seed: int = 0):
     return problem, planner
 
 
-def heli_section(options) -> dict:
-    problem, planner = heli_setup(options.seed)
+def _heli_once(seed: int) -> dict:
+    problem, planner = heli_setup(seed)
     planner.improve(Budget(episodes=256))  # compiled kernels loaded, caches warm
     problem.rollout_steps = 0
     t0 = time.perf_counter()
     report = planner.improve(Budget(seconds=HELI_SECONDS))
     seconds = time.perf_counter() - t0
     tree, rollout = report.model_steps, problem.rollout_steps
+    return {"seconds": seconds, "steps": (tree + rollout) / seconds, "tree": tree / seconds,
+            "rollout": rollout / seconds, "episodes": report.episodes / seconds, "depth": report.mean_depth}
+
+
+def heli_section(options) -> dict:
+    # The median of HELI_REPEATS fresh trees: one 3 s run on these shared machines varies by up to 2x.
+    runs = sorted((_heli_once(options.seed + k) for k in range(HELI_REPEATS)), key=lambda r: r["steps"])
+    mid = runs[len(runs) // 2]
     return {
         "heli_problem": "scenario 1 navigation, leg 1, cruise (straight-line guide)",
-        "heli_seconds": round(seconds, 2),
-        "heli_steps_per_s": round((tree + rollout) / seconds),
-        "heli_tree_steps_per_s": round(tree / seconds),
-        "heli_rollout_steps_per_s": round(rollout / seconds),
-        "heli_episodes_per_s": round(report.episodes / seconds),
-        "heli_mean_depth": round(report.mean_depth, 2),
+        "heli_seconds": round(sum(r["seconds"] for r in runs), 2),
+        "heli_repeats": len(runs),
+        "heli_steps_per_s": round(mid["steps"]),
+        "heli_steps_per_s_min": round(runs[0]["steps"]),
+        "heli_steps_per_s_max": round(runs[-1]["steps"]),
+        "heli_tree_steps_per_s": round(mid["tree"]),
+        "heli_rollout_steps_per_s": round(mid["rollout"]),
+        "heli_episodes_per_s": round(mid["episodes"]),
+        "heli_mean_depth": round(mid["depth"], 2),
     }
 
 
