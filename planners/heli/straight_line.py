@@ -289,4 +289,5 @@ class StraightLineMission:
         self.replan(particles)
 
     def on_ceiling(self, ceiling_m: float, particles: np.ndarray) -> None:
-        pass  # straight legs do not depend on the ceiling
+        """Nothing to re-plan: the legs' altitudes come from the terrain alone; the new ceiling reaches
+        the POMDPs through the state's ceiling column (the above-ceiling penalty), set by the caller."""
