@@ -31,12 +31,18 @@ class Port:
 
     name = "port"
     closed = False
+    frames_end_with_chunk = False   # a byte stream: a frame may continue in the next read
 
     def fileno(self) -> int | None:
         return None
 
     def recv(self) -> bytes:
         return b""
+
+    def recv_chunks(self) -> list[bytes]:
+        """What arrived, as the units the parser must see: one byte run for a stream."""
+        data = self.recv()
+        return [data] if data else []
 
     def send(self, data: bytes) -> None:
         raise NotImplementedError
@@ -57,7 +63,16 @@ class Port:
 
 
 class _Batching:
-    """Several MAVLink packets per UDP datagram, as autopilots send them; a parser reads them all."""
+    """Several MAVLink packets per UDP datagram, as autopilots send them; a parser reads them all.
+
+    A MAVLink frame never spans two datagrams, so each datagram is parsed on its own
+    (`frames_end_with_chunk`): a truncated frame or noise cannot swallow the next datagram's frames.
+    """
+
+    frames_end_with_chunk = True
+
+    def recv(self) -> bytes:
+        return b"".join(self.recv_chunks())
 
     def _init_batch(self) -> None:
         self._batch: list[bytes] = []
@@ -89,7 +104,7 @@ class UdpOutPort(_Batching, Port):
     def fileno(self):
         return self.sock.fileno()
 
-    def recv(self) -> bytes:
+    def recv_chunks(self) -> list[bytes]:
         chunks = []
         while True:
             try:
@@ -99,7 +114,7 @@ class UdpOutPort(_Batching, Port):
             except OSError:  # ICMP port unreachable reported on a read: the peer is not up yet
                 break
             chunks.append(data)
-        return b"".join(chunks)
+        return chunks
 
     def send(self, data: bytes) -> None:
         try:
@@ -133,7 +148,7 @@ class UdpInPort(_Batching, Port):
     def fileno(self):
         return self.sock.fileno()
 
-    def recv(self) -> bytes:
+    def recv_chunks(self) -> list[bytes]:
         chunks = []
         while True:
             try:
@@ -147,7 +162,7 @@ class UdpInPort(_Batching, Port):
                 del self.peers[oldest]
             self.peers[addr] = time.monotonic()
             chunks.append(data)
-        return b"".join(chunks)
+        return chunks
 
     def send(self, data: bytes) -> None:
         for addr in self.peers:

@@ -18,6 +18,8 @@ import time
 
 from sim_bridge.links import Port, TcpServer
 
+_MAVLINK1_HEADER_AND_CRC = 6 + 2
+
 
 class Router:
     def __init__(self, mav_module, system: int, component: int, tlog=None):
@@ -145,8 +147,7 @@ class Router:
         local = []
         for port in list(self.ports):
             if port in readable or port.pending():
-                data = port.recv()
-                if data:
+                for data in port.recv_chunks():
                     local.extend(self._ingest(port, data))
         self._remove_closed()
         return local
@@ -157,8 +158,12 @@ class Router:
             msgs = parser.parse_buffer(data) or []
         except Exception:  # robust parsing should not raise; a parser bug must not kill the SITL
             self.stats["rx_bad"] += 1
-            parser.buf, parser.buf_index = bytearray(), 0
+            _reset_parser(parser)
             return []
+        if port.frames_end_with_chunk and parser.buf_len() > 0:
+            # A datagram ended inside a frame: that frame is lost, and it must not eat the next one.
+            self.stats["rx_bad"] += 1
+            _reset_parser(parser)
         local = []
         pid = id(port)
         for msg in msgs:
@@ -185,3 +190,9 @@ class Router:
 
     def seen(self, system: int, component: int) -> bool:
         return bool(self.routes.get((system, component)))
+
+
+def _reset_parser(parser) -> None:
+    """Forget a partly received frame (pymavlink keeps it in buf from buf_index on)."""
+    parser.buf, parser.buf_index = bytearray(), 0
+    parser.expected_length = _MAVLINK1_HEADER_AND_CRC  # what pymavlink expects before any header

@@ -171,3 +171,29 @@ def test_sigterm_writes_the_partial_outcome_with_143(tmp_path):
     rec = json.loads((tmp_path / "term.json").read_text())
     assert rec["outcome"] == "interrupted" and "SIGTERM" in rec["detail"]
     assert math.isfinite(rec["reward"]["discounted"]) and rec["steps"] >= 2
+
+
+def test_a_datagram_ending_inside_a_frame_cannot_swallow_the_next():
+    """UDP carries whole frames: a truncated frame (here one announcing a 255-byte payload) is
+    dropped at the end of its datagram, and the next datagram's frames are read whole."""
+    from sim_bridge.links import UdpInPort
+    from sim_bridge.router import Router
+
+    mod = sm2p_dialect.mavlink()
+    router = Router(mod, 1, 1)
+    port = UdpInPort("127.0.0.1", 0)
+    router.add(port)
+    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        addr = port.bound_address
+        sender.sendto(b"\xfd\xff\x00\x00\x00\xff\xbe", addr)   # a header promising 255 bytes, cut
+        gcs = mod.MAVLink(None, srcSystem=255, srcComponent=190)
+        sender.sendto(gcs.heartbeat_encode(6, 8, 0, 0, 4).pack(gcs), addr)
+        got, deadline = [], time.monotonic() + 2.0
+        while not got and time.monotonic() < deadline:
+            got = [m for m in router.poll(0.05) if m.get_type() == "HEARTBEAT"]
+        assert got and got[0].get_srcSystem() == 255
+        assert router.stats["rx_bad"] >= 1
+    finally:
+        sender.close()
+        router.close()
