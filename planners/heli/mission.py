@@ -24,17 +24,16 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
 from planners.abt import Budget
 from planners.belief import BeliefConfig, SIRBelief
 from planners.heli.config import HeliPOMDPConfig, SteeringParams
-from planners.heli.online import OnlineConfig, OnlinePlanner
-from planners.heli.problem import HeliPOMDP, ZoneChange
-from planners.heli.steering import surface_at
-from planners.heli.straight_line import StraightLineConfig, StraightLineMission
+from planners.heli.agent import MissionAgent, MissionStatus
+from planners.heli.online import OnlineConfig
+from planners.heli.straight_line import StraightLineConfig
 from scenarios.collision import Hit
 from scenarios.errors import UserError
 from scenarios.helicopter import CEILING, SPEED, Action
@@ -62,22 +61,6 @@ class MissionOptions:
         if self.budget_episodes is not None:
             return Budget(episodes=self.budget_episodes)
         return Budget(seconds=self.budget_s)
-
-
-@dataclass
-class MissionStatus:
-    capacity: int                          # patients the aircraft can still take
-    known: set[int] = field(default_factory=set)       # announced victims (indices into world.victims)
-    attempted: set[int] = field(default_factory=set)
-    on_board: set[int] = field(default_factory=set)
-
-    @property
-    def goal_conditions(self) -> bool:
-        """A victim picked up (at capacity) or every announced victim attempted (SPEC section 6)."""
-        return len(self.on_board) >= self.capacity or self.known <= self.attempted
-
-    def pending(self) -> list[int]:
-        return sorted(self.known - self.attempted)
 
 
 @dataclass
@@ -142,55 +125,18 @@ class MissionRun:
         self.truth_rng = np.random.default_rng(truth_ss)
         self.belief_rng = np.random.default_rng(belief_ss)
         self.planner_rng = np.random.default_rng(planner_ss)
-        self.rollout_ss = rollout_ss
         reset_zones(world)
         s = world.scenario
         self.max_steps = options.max_steps or s.max_steps
         self.status = MissionStatus(capacity=1, known={i for i, v in enumerate(world.victims) if v.announced_step == 0})
         self.truth = world.start_state.copy()
         self.belief = SIRBelief.around(world.model, self.truth, options.belief, self.belief_rng)
-        self.guide = self._make_guide()
-        self.planner: OnlinePlanner | None = None
-        self._planner_key = None
+        self.agent = MissionAgent(world, options, self.status, self.belief, self.planner_rng, rollout_ss)
+        self.guide = self.agent.guide
         self.events: list[str] = []
         self.trace: list[dict] = []
 
     # ----- mission logic ------------------------------------------------------------------------
-    def _make_guide(self):
-        o = self.options
-        if o.guide_kind == "roadmap":
-            from planners.heli.roadmap_guide import RoadmapGuide
-
-            if o.roadmap is None:
-                raise UserError("--guide roadmap needs --roadmap FILE (built by `sm2p roadmap build`)")
-            return RoadmapGuide(self.world, o.roadmap, self.status, pomdp=o.pomdp, steering=o.steering,
-                                region_mode=o.region_mode)
-        if o.guide_kind != "straight":
-            raise UserError(f"--guide {o.guide_kind}: unknown guide (straight or roadmap)")
-        config = replace(o.guide, region_mode=o.region_mode)
-        return StraightLineMission(self.world, self.status, config, o.pomdp, o.steering,
-                                   self.belief.particles)
-
-    def _planner_for(self, action) -> tuple[OnlinePlanner, bool]:
-        """The planner of the mission action's POMDP: (planner, new?)."""
-        table = self.guide.table(action)
-        landing = action.kind == "pickup"
-        key = (landing, action.zone_id if landing else -1, self.status.goal_conditions)
-        if self.planner is not None and key == self._planner_key:
-            if self.planner.problem.table is not table:
-                self.planner.problem.set_table(table)
-            return self.planner, False
-        if self.planner is not None:
-            self.planner.close()
-        mean = self.belief.mean()
-        problem = HeliPOMDP(self.world, table, landing_zone_id=action.zone_id if landing else None,
-                            goal_active=self.status.goal_conditions and not landing, config=self.options.pomdp,
-                            steering=self.options.steering, local_centre=(mean[0], mean[1]),
-                            rollout_seed=self.rollout_ss.spawn(1)[0])
-        self.planner = OnlinePlanner(problem, self.belief, self.options.online, self.planner_rng)
-        self._planner_key = key
-        return self.planner, True
-
     def _events(self, t: int, action) -> tuple[list[NoFlyZone], bool]:
         """Play the scenario's events of step t; returns (new zones, mission changed)."""
         s, w = self.world.scenario, self.world
@@ -272,28 +218,13 @@ class MissionRun:
         disc, disc_nl, weight = 0.0, 0.0, 1.0
         outcome, t = "steps", 0
         planning_s, episodes, model_steps, upd_ms, move_ms, updates = 0.0, 0, 0, 0.0, 0.0, 0
-        action_index: int | None = None
         mission_action = None
+        agent = self.agent
         try:
             for t in range(self.max_steps):
                 zones, changed = self._events(t, mission_action) if t > 0 else ([], False)
-                advice = self.guide.mission_action(self.belief.particles)
-                # A pick-up in progress sticks until the landing (or an event): the touch-down point may
-                # lie outside the victim's region, and leaving the region must not abort the approach.
-                if (mission_action is not None and mission_action.kind == "pickup" and advice.kind != "pickup"
-                        and not changed and mission_action.victim not in self.status.attempted):
-                    advice = mission_action
-                mission_action = advice
-                planner, fresh = self._planner_for(mission_action)
-                if zones and not fresh:
-                    planner.apply_change(ZoneChange(tuple(zones)))
-                if o.controller_only:
-                    mean = self.belief.mean()
-                    env_action = int(planner.problem.controller_actions(mean[None, :])[0])
-                    action_index = planner.problem.action_index(env_action)
-                elif fresh or changed or action_index is None:
-                    action_index = planner.plan(o.budget())
-                env_action = Action(int(planner.problem.action_ids[action_index]))
+                decision = agent.decide(changed, zones)
+                mission_action, planner, env_action = decision.mission_action, decision.planner, decision.action
                 if o.trace:
                     q, counts = planner.abt.action_values()
                     if planner.problem.landing:
@@ -304,8 +235,7 @@ class MissionRun:
                                        "mean": np.round(mean[:5], 1).tolist(),
                                        "q": np.round(q, 0).tolist(), "n": counts.tolist(),
                                        "agl": round(float(self.truth[2] - self.world.terrain.surface(*self.truth[:2])), 1)})
-                if not o.controller_only and env_action != Action.LAND:
-                    planner.begin(action_index, o.budget())
+                agent.begin(decision)
                 nxt, r, outcome = self._truth_step(env_action, mission_action.zone_id, t)
                 if o.trace:
                     self.trace[-1].update(reward=r, outcome=outcome)
@@ -314,39 +244,31 @@ class MissionRun:
                 weight *= gamma
                 if outcome == "landed":
                     victim = mission_action.victim
-                    self.status.on_board.add(victim)
-                    self.status.attempted.add(victim)
                     self.events.append(f"t={t}: landed, {self.world.victims[victim].name} on board")
                     self.truth = nxt
-                    self.belief.particles[:, SPEED] = 0.0  # after touch-down the speed is known
-                    self.guide.on_pickup(victim, self.belief.particles)
-                    action_index = None
+                    agent.landed(victim)
                     outcome = "none"
                     continue
                 if outcome != "none":
-                    planner.close()
+                    agent.abandon_step()
                     t += 1
                     break
                 self.truth = nxt
                 obs = self.world.model.observe(nxt[None, :], self.truth_rng)[0]
-                if o.controller_only:
-                    self.belief.propagate(int(env_action))
-                    self.belief.update(obs)
+                timing = agent.observe(obs)
+                if timing is None:
                     continue
-                timing = planner.end(obs)
                 planning_s += timing.improve_s
                 episodes += timing.episodes
                 model_steps += timing.model_steps
                 upd_ms += timing.update_ms
                 move_ms += timing.root_move_ms
                 updates += 1
-                action_index = planner.best_action()
             else:
                 t = self.max_steps
                 outcome = "steps"
         finally:
-            if self.planner is not None:
-                self.planner.close()
+            agent.close()
         steps = t if outcome != "steps" else self.max_steps
         picked = [self.world.victims[v].name for v in sorted(self.status.on_board)]
         return MissionResult(
