@@ -1,48 +1,205 @@
-"""`sm2p fly`: the main job.
+"""`sm2p fly` (the main job) and `sm2p companion` (the co-pilot attached to a MAVLink stream).
 
-Until the companion can fly a mission end to end (SITL + planners + advice), `fly` builds the world of
-the chosen scenario -- terrain, obstacles, landing zones -- checks it and writes its map picture, and
-says plainly that flying is not yet part of it. Later issues make the same command fly the mission.
+`sm2p fly` flies one mission end to end over MAVLink: the SITL helicopter (with its mission control
+and pilot model) runs as its own process, `sm2p sitl --lockstep --speedup inf`, talking UDP on the
+loopback to the companion in this process. Lockstep: each 5 s step waits for the companion's advice,
+so the result does not depend on how fast the machine is; the companion plans `--budget` seconds a
+step. It prints one JSON line (the SITL's outcome with the companion's statistics) and exits like
+`sm2p sitl` (0 success, 3 mission failed, 2 usage error, 130/143 interrupted).
 """
 from __future__ import annotations
 
+import argparse
 import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
+from planners.cli_types import positive_int
 from scenarios.errors import UserError
 
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value > 0 or not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return value
 
+
+def _check_common(args) -> None:
+    """The output directory; the scenario and terrain files are checked by their loaders."""
+    out = Path(args.out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"--out-dir {out}: cannot create ({exc.strerror})") from None
+    if not os.access(out, os.W_OK):
+        raise UserError(f"--out-dir {out}: not writable")
+
+
+def _copilot_config(args, lockstep: bool):
+    from companion.copilot import CopilotConfig
+    from planners.belief import BeliefConfig
+    from planners.heli.mission import MissionOptions
+
+    planning = MissionOptions(budget_s=None if args.episodes else args.budget, budget_episodes=args.episodes,
+                              belief=BeliefConfig(num_particles=args.particles), region_mode=args.region)
+    return CopilotConfig(planning=planning, lockstep=lockstep, mission_wait_s=args.mission_wait, seed=args.seed or 0)
+
+
+def _add_planning_args(p) -> None:
+    p.add_argument("--budget", type=_positive_float, default=1.0, metavar="S",
+                   help="planning seconds per step (default 1.0)")
+    p.add_argument("--episodes", type=positive_int, metavar="E",
+                   help="plan a fixed number of ABT episodes per step instead of --budget seconds")
+    p.add_argument("--particles", type=positive_int, default=2000, metavar="N", help="SIR particles (default 2000)")
+    p.add_argument("--region", choices=("mass", "mean"), default="mass",
+                   help="mission region of the belief: most particle mass (default) or the mean state (paper)")
+    p.add_argument("--mission-wait", type=_positive_float, default=10.0, metavar="S",
+                   help="the first advice waits this long for the uploaded victims and hospital (default 10)")
+
+
+# ----- sm2p companion ---------------------------------------------------------------------------
+def run_companion(args) -> int:
+    from companion.session import CompanionSession, SessionOptions
+    from scenarios.world import load_world
+
+    from sm2p_dialect.links import parse_endpoint
+
+    _check_common(args)
+    for url in args.connect or ():
+        parse_endpoint(url, "--connect")   # a mistyped URL fails before the world is built
+    world = load_world(args.scenario, terrain=args.terrain)
+    name = args.name or f"companion-{world.scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    options = SessionOptions(endpoints=tuple(args.connect or ("udpin:0.0.0.0:14550",)), system=args.system,
+                             copilot=_copilot_config(args, args.lockstep), out_dir=Path(args.out_dir), name=name,
+                             tlog=not args.no_tlog)
+    session = CompanionSession(world, options)
+    print(f"sm2p companion: {world.scenario.name}, component 191 on {', '.join(options.endpoints)}; "
+          f"summary -> {session.summary_path}", file=sys.stderr, flush=True)
+    summary = session.run()
+    print(json.dumps({"command": "companion", "stopped_by": session.stop_reason, **_short(summary)}))
+    return {"SIGINT": 130, "SIGTERM": 143}.get(session.stop_reason or "", 0)
+
+
+def _short(summary: dict) -> dict:
+    keep = ("advice_sent", "steps_observed", "gaps", "faults", "replans", "takeoffs", "pickups", "mean_planning_ms",
+            "mean_episodes_per_step", "mean_belief_update_ms", "telemetry_rejected", "autopilot")
+    return {k: summary.get(k) for k in keep}
+
+
+# ----- sm2p fly ---------------------------------------------------------------------------------
 def run_fly(args) -> int:
+    from companion.session import CompanionSession, SessionOptions
     from scenarios.map_picture import write_map
     from scenarios.world import load_world
 
+    _check_common(args)
+    for flag, p in (("--pilot-deviation", args.pilot_deviation), ("--pilot-delay", args.pilot_delay)):
+        if not 0.0 <= p <= 1.0:
+            raise UserError(f"{flag} {p:g}: a probability must be within [0, 1]")
     out_dir = Path(args.out_dir)
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UserError(f"--out-dir {out_dir}: cannot create ({exc.strerror})") from None
     world = load_world(args.scenario, terrain=args.terrain)
-    lz = world.landing_zones
-    targets = {}
-    for v in world.victims:
-        z = lz.zone_for(v.north, v.east)
-        targets[v.name] = {"zone": int(z.id), "distance_to_centre_m": round(z.distance_to_centre(v.north, v.east), 1)}
-    name = Path(world.scenario.label).stem
-    picture = out_dir / f"{name}_map.png"
-    write_map(world, picture, dpi=args.dpi)
-    summary = {"scenario": world.scenario.name, "terrain": world.terrain.source, "obstacles": len(world.obstacles),
-               "landing_zones": len(lz), "victim_zones": targets, "map": str(picture),
-               "flight": "not yet available: this build checks the world and draws its map"}
-    (out_dir / f"{name}_world.json").write_text(json.dumps(summary, indent=2) + "\n")
-    print(json.dumps(summary))
-    return 0
+    seed = args.seed if args.seed is not None else world.scenario.seed
+    name = args.run_name or f"fly-{world.scenario.name}-seed{seed}-{time.strftime('%Y%m%d-%H%M%S')}"
+    if not args.no_map:
+        write_map(world, out_dir / f"{name}_map.png", dpi=110)
+    options = SessionOptions(endpoints=("udpin:127.0.0.1:0",), copilot=_copilot_config(args, lockstep=True),
+                             out_dir=out_dir, name=f"{name}-companion")
+    session = CompanionSession(world, options)
+    port = session.link.bound_port
+    budget = args.budget if not args.episodes else 1.0
+    cmd = [sys.executable, "-m", "companion.cli", "sitl", "--scenario", args.scenario, "--seed", str(seed),
+           "--lockstep", "--speedup", "inf", "--lockstep-timeout", f"{max(15.0, 4 * budget + 10):g}",
+           "--endpoint", f"udpout:127.0.0.1:{port}", "--out-dir", str(out_dir), "--run-name", name,
+           "--pilot-deviation", str(args.pilot_deviation), "--pilot-delay", str(args.pilot_delay)]
+    if args.terrain:
+        cmd += ["--terrain", args.terrain]
+    if args.max_steps:
+        cmd += ["--max-steps", str(args.max_steps)]
+    if args.quiet:
+        cmd.append("--quiet")
+    print(f"sm2p fly: {world.scenario.name} seed {seed}, SITL (lockstep) <-> companion on udp 127.0.0.1:{port}, "
+          f"{f'{args.episodes} episodes' if args.episodes else f'{args.budget:g} s'} per step -> {out_dir}/{name}.*",
+          file=sys.stderr, flush=True)
+    # The SITL ignores the terminal's Ctrl-C (its own process group): we stop it, so that the
+    # companion's summary and the SITL's partial outcome are both written.
+    proc = subprocess.Popen(cmd, start_new_session=True)
+    try:
+        summary = session.run(until=lambda: proc.poll() is not None)
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT if session.stop_reason == "SIGINT" else signal.SIGTERM)
+            try:
+                proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+    code = proc.returncode
+    outcome_path = out_dir / f"{name}.json"
+    try:
+        outcome = json.loads(outcome_path.read_text())
+    except (OSError, ValueError):
+        outcome = {"outcome": "unknown", "detail": f"the SITL wrote no outcome (exit {code})"}
+    line = {"command": "fly", "scenario": world.scenario.name, "seed": seed,
+            **{k: outcome.get(k) for k in ("outcome", "cause", "detail", "steps")},
+            "discounted_reward": (outcome.get("reward") or {}).get("discounted"),
+            "landing_bonus_discounted": (outcome.get("reward") or {}).get("landing_bonus_discounted"),
+            "picked_up": outcome.get("victims_picked_up"), "wall_time_s": outcome.get("wall_time_s"),
+            "companion": _short(summary), "outcome_file": str(outcome_path),
+            "tlogs": [str(out_dir / f"{name}.tlog"), str(session.tlog_path)]}
+    print(json.dumps(line))
+    if session.stop_reason:
+        return {"SIGINT": 130, "SIGTERM": 143}[session.stop_reason]
+    return code if code in (0, 3, 130, 143) else 1
 
 
 def register(subparsers, bench) -> None:
-    p = subparsers.add_parser("fly", help="the main job (for now: build and check the scenario's world, draw its map)")
+    p = subparsers.add_parser(
+        "fly", help="the main job: fly a scenario end to end, SITL helicopter <-> companion over MAVLink",
+        description="Fly one mission over MAVLink: the SITL helicopter (mission control, pilot model) in lockstep "
+                    "with the co-pilot companion, which plans each 5 s step and publishes SM2P_ADVICE. Writes the "
+                    "outcome JSON, both tlogs, the companion's summary and the map picture to --out-dir.",
+        epilog="exit codes: 0 mission success; 3 mission failed; 2 usage error; 130 SIGINT / 143 SIGTERM")
     p.add_argument("--scenario", default="1", help="1, 2, 3 or a path to a scenario .toml (default 1)")
     p.add_argument("--terrain", help="terrain file (.obj lon/lat/m TIN or .hgt SRTM tile); else $SM2P_TERRAIN, "
                                      "else the scenario's terrain.source")
+    p.add_argument("--seed", type=int, default=None, help="truth noise seed (default: the scenario's)")
     p.add_argument("--out-dir", default="out", help="where results go (default ./out)")
-    p.add_argument("--dpi", type=int, default=110, help="map picture resolution (default 110)")
+    p.add_argument("--run-name", default=None, help="file name stem (default fly-SCENARIO-seedS-TIME)")
+    p.add_argument("--pilot-deviation", type=float, default=0.0, metavar="P",
+                   help="the simulated pilot applies another action with probability P")
+    p.add_argument("--pilot-delay", type=float, default=0.0, metavar="P",
+                   help="the simulated pilot applies the previous step's advice with probability P")
+    p.add_argument("--max-steps", type=positive_int, default=None, help="override the scenario's step limit")
+    p.add_argument("--no-map", action="store_true", help="do not draw the map picture")
+    p.add_argument("--quiet", action="store_true", help="no SITL progress lines on stderr")
+    _add_planning_args(p)
     p.set_defaults(func=run_fly)
+
+    c = subparsers.add_parser(
+        "companion", help="the co-pilot attached to a MAVLink stream (component 191 of the vehicle's system)",
+        description="Attach to an aircraft's MAVLink stream: latch its system id, ask for telemetry, take victims "
+                    "(mission), hospital (rally) and no-fly zones (fence) by the mission protocol, and publish "
+                    "SM2P_ADVICE + STATUSTEXT every 5 s step. Runs until Ctrl-C; writes its tlog and summary.")
+    c.add_argument("--connect", action="append", metavar="URL",
+                   help="udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT or a serial device; "
+                        "repeatable (default udpin:0.0.0.0:14550)")
+    c.add_argument("--scenario", default="1", help="the mission map: 1, 2, 3 or a scenario .toml (default 1)")
+    c.add_argument("--terrain", help="terrain file (default: $SM2P_TERRAIN, else the scenario's)")
+    c.add_argument("--system", type=positive_int, default=None,
+                   help="the vehicle's system id (default: latched from the first autopilot heartbeat)")
+    c.add_argument("--lockstep", action="store_true",
+                   help="the autopilot waits for each advice: plan the whole budget every step")
+    c.add_argument("--seed", type=int, default=0, help="planner seed (default 0)")
+    c.add_argument("--out-dir", default="out", help="where the tlog and summary go (default ./out)")
+    c.add_argument("--name", default=None, help="file name stem (default companion-SCENARIO-TIME)")
+    c.add_argument("--no-tlog", action="store_true", help="do not write a tlog")
+    _add_planning_args(c)
+    c.set_defaults(func=run_companion)

@@ -30,6 +30,7 @@ import numpy as np
 from scenarios.collision import Hit
 from scenarios.helicopter import ALT, CEILING, EAST, FUEL, NORTH, SPEED, YAW, Action
 from scenarios.no_fly import NoFlyZone
+from sm2p_dialect.plan_items import fence_zones
 from scenarios.world import World
 
 GOAL_REWARD = 10_000.0
@@ -168,16 +169,7 @@ class Aircraft:
     # -- fences from the MAVLink fence protocol ------------------------------------------------
     def set_fence(self, shapes) -> None:
         """Exclusion areas uploaded to the autopilot become no-fly zones of the truth (all altitudes)."""
-        frame = self.world.frame
-        zones = []
-        for k, shape in enumerate([s for s in shapes if s.exclusion], start=1):
-            lat = np.array([p[0] for p in shape.points])
-            lon = np.array([p[1] for p in shape.points])
-            n, e = frame.to_local(lat, lon)
-            if shape.kind == "circle":
-                zones.append(NoFlyZone(f"fence circle {k}", centre=(float(n[0]), float(e[0])), radius=shape.radius_m))
-            else:
-                zones.append(NoFlyZone(f"fence polygon {k}", outline=tuple(zip(n.tolist(), e.tolist()))))
+        zones = fence_zones(shapes, self.world.frame)
         self.fence_zones = zones
         self._sync_zones()
         self.event("fence_applied", zones=[z.name for z in zones])

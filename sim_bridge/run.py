@@ -16,14 +16,14 @@ from scenarios.errors import UserError
 from scenarios.scenario import load_scenario
 from scenarios.world import load_world
 from sim_bridge.aircraft import Aircraft, TruthConfig
-from sim_bridge.links import PipePort, TcpServer, UdpInPort, open_endpoint, parse_endpoint
 from sim_bridge.mission_control import MissionControlConfig, PipeParticipant
 from sim_bridge.outcome import EXIT_INTERRUPTED, exit_code, outcome_record, write_json_atomic
 from sim_bridge.pilot import PilotConfig, PilotModel
-from sim_bridge.router import Router
 from sim_bridge.scripted import ScriptedAdvisor
 from sim_bridge.sitl import Sitl, SitlConfig
-from sim_bridge.tlog import TlogWriter
+from sm2p_dialect.links import PipePort, TcpServer, UdpInPort, open_endpoint, parse_endpoint
+from sm2p_dialect.router import Router
+from sm2p_dialect.tlog import TlogWriter
 
 DEFAULT_ENDPOINTS = ("udpout:127.0.0.1:14550",)
 SIGNAL_EXIT = {"SIGINT": EXIT_INTERRUPTED, "SIGTERM": 143}

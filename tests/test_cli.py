@@ -27,7 +27,8 @@ def test_every_subcommand_has_help(capsys):
     (["no-such-command"], "invalid choice"),
     (["fly", "--scenario", "/nonexistent/s.toml"], "/nonexistent/s.toml: scenario file not found"),
     (["fly", "--terrain", "/nonexistent/t.obj"], "/nonexistent/t.obj: terrain file not found"),
-    (["fly", "--dpi", "many"], "argument --dpi"),
+    (["fly", "--budget", "many"], "argument --budget"),
+    (["companion", "--connect", "tcp:host"], "--connect tcp:host"),
 ])
 def test_user_errors_are_one_line_exit_2(capsys, argv, needle):
     try:
@@ -59,13 +60,3 @@ def test_bench_world_prints_one_json_line(capsys):
     for key in ("collide_10k_ms", "step_10k_ms", "lz_build_s", "lz_cached_s", "lz_count"):
         assert key in row
     assert row["lz_count"] > 0 and row["lz_cached_s"] < row["lz_build_s"]
-
-
-def test_fly_builds_the_world_and_writes_its_map(tmp_path, capsys):
-    import json
-
-    assert main(["fly", "--scenario", "1", "--out-dir", str(tmp_path), "--dpi", "40"]) == 0
-    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert (tmp_path / "scenario1_map.png").stat().st_size > 10_000
-    assert json.loads((tmp_path / "scenario1_world.json").read_text()) == summary
-    assert summary["landing_zones"] > 0 and "Victim #1" in summary["victim_zones"]

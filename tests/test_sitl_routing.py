@@ -176,8 +176,8 @@ def test_sigterm_writes_the_partial_outcome_with_143(tmp_path):
 def test_a_datagram_ending_inside_a_frame_cannot_swallow_the_next():
     """UDP carries whole frames: a truncated frame (here one announcing a 255-byte payload) is
     dropped at the end of its datagram, and the next datagram's frames are read whole."""
-    from sim_bridge.links import UdpInPort
-    from sim_bridge.router import Router
+    from sm2p_dialect.links import UdpInPort
+    from sm2p_dialect.router import Router
 
     mod = sm2p_dialect.mavlink()
     router = Router(mod, 1, 1)

@@ -391,25 +391,34 @@ class MavutilPort(Port):
         self.conn.close()
 
 
-def parse_endpoint(url: str) -> tuple[str, str, int] | None:
+def parse_endpoint(url: str, flag: str = "--endpoint") -> tuple[str, str, int] | None:
     """(kind, host, port) of a network URL, None for a device path; UserError naming the flag if bad."""
     m = _URL.match(url.strip())
     if not m:
         if url.startswith(("udp", "tcp")):
-            raise UserError(f"--endpoint {url}: expected udpin:HOST:PORT, udpout:HOST:PORT, tcpin:HOST:PORT or "
+            raise UserError(f"{flag} {url}: expected udpin:HOST:PORT, udpout:HOST:PORT, tcpin:HOST:PORT or "
                             "tcp:HOST:PORT")
         return None
     kind, host, port = m.group(1), m.group(2), int(m.group(3))
     if port > 65535:
-        raise UserError(f"--endpoint {url}: port must be 0..65535")
+        raise UserError(f"{flag} {url}: port must be 0..65535")
     if port == 0 and kind in ("udpout", "tcp"):
-        raise UserError(f"--endpoint {url}: {kind} needs the peer's port")
+        raise UserError(f"{flag} {url}: {kind} needs the peer's port")
     return kind, host, port
 
 
-def open_endpoint(url: str):
-    """A Port or a TcpServer for one --endpoint URL."""
-    parsed = parse_endpoint(url)
+def open_endpoint(url: str, flag: str = "--endpoint"):
+    """A Port or a TcpServer for one URL (`flag` names the option it came from in errors)."""
+    try:
+        return _open(url, flag)
+    except UserError as exc:
+        if flag == "--endpoint":
+            raise
+        raise UserError(str(exc).replace("--endpoint", flag, 1)) from None
+
+
+def _open(url: str, flag: str):
+    parsed = parse_endpoint(url, flag)
     if parsed is None:
         return MavutilPort(url)
     kind, host, port = parsed

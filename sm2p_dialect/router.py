@@ -1,4 +1,4 @@
-"""MAVLink routing between the SITL's ports, as an autopilot routes between its serial/UDP/TCP links.
+"""MAVLink routing between a participant's ports (the SITL's, the companion's), as an autopilot routes between its links.
 
 Rules (MAVLink developer guide, "Routing"): every port has its own parser; the router learns on which
 port each (system, component) speaks. A received message is
@@ -16,7 +16,7 @@ from __future__ import annotations
 import select
 import time
 
-from sim_bridge.links import Port, TcpServer
+from sm2p_dialect.links import Port, TcpServer
 
 _MAVLINK1_HEADER_AND_CRC = 6 + 2
 

@@ -1,0 +1,461 @@
+"""The co-pilot's decision loop: telemetry in, one advice out per 5 s decision epoch.
+
+The loop runs in the main thread; MAVLink I/O is the link thread's (link.py); belief propagation
+and ABT run in the planner's threads while an action executes (planners/heli/online.py). Per
+observation o_k (the first GLOBAL_POSITION_INT of step k):
+
+  1. finish step k-1: the executing action's planning ends (in lockstep after its whole budget,
+     because the autopilot waits; in real time at once, because the observation *is* the end of the
+     action), the belief is reweighted and resampled, the tree's root moves;
+  2. apply what mission control uploaded since (victims, hospital, no-fly zones, ceiling): a new
+     zone repairs the tree's episodes, any change re-plans the guide and then the tree;
+  3. decide (planners/heli/agent.py) and publish SM2P_ADVICE + STATUSTEXT for step k;
+  4. start the action: propagate the belief and improve the tree below it.
+
+The aircraft on the ground after a pick-up is advised CLIMB (the take-off) until the autopilot's
+EXTENDED_SYS_STATE says it is in the air. A missed observation (a lost packet, a late join) steps the
+belief through the gap with the last advice (the pilot keeps it) and re-plans. The first advice waits
+up to `mission_wait_s` for the mission (victims and hospital); without it the companion says so and
+plans with what it has (the scenario's hospital; no victims).
+
+Faults: an exception while planning a step is reported (STATUSTEXT WARNING, the heartbeat goes
+CRITICAL for that time) and the step is advised from the last good plan -- the mission-guided
+steering controller on the belief mean -- flagged STALE; the next step plans from scratch.
+"""
+from __future__ import annotations
+
+import json
+import math
+import queue
+import time
+import traceback
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from companion.advice import (FLAG_ABOVE_CEILING, FLAG_GOAL_CONDITIONS, FLAG_LANDING_MODEL,
+                              FLAG_REPLANNING, FLAG_STALE, UINT16_MAX, Advice, advice_text, encode_advice)
+from companion.link import SEVERITY_INFO, SEVERITY_NOTICE, SEVERITY_WARNING, CompanionLink
+from companion.telemetry import Observation, StepObserver
+from planners.belief import SIRBelief
+from planners.heli.agent import MissionAgent, MissionStatus
+from planners.heli.mission import MissionOptions
+from scenarios.helicopter import ALT, CEILING, FUEL, SPEED, Action, make_state
+from scenarios.no_fly import ZoneSet
+
+
+@dataclass(frozen=True)
+class CopilotConfig:
+    planning: MissionOptions = field(default_factory=MissionOptions)
+    lockstep: bool = False        # the autopilot waits for each advice: plan the whole budget every step
+    mission_wait_s: float = 10.0  # the first advice waits this long (wall) for victims and hospital
+    seed: int = 0
+    summary_path: Path | None = None   # rewritten after every step (nothing is lost on a kill)
+
+
+@dataclass
+class CopilotStats:
+    advice_sent: int = 0
+    steps_observed: int = 0
+    gaps: int = 0
+    faults: int = 0
+    replans: int = 0
+    takeoffs: int = 0
+    pickups: list = field(default_factory=list)
+    planning_ms: list = field(default_factory=list)
+    episodes: list = field(default_factory=list)
+    update_ms: list = field(default_factory=list)
+    warnings: list = field(default_factory=list)
+
+
+def _zone_key(z) -> tuple:
+    if z.is_circle:
+        return ("c", round(z.centre[0], 1), round(z.centre[1], 1), round(float(z.radius), 1))
+    return ("p",) + tuple((round(a, 1), round(b, 1)) for a, b in z.outline)
+
+
+class Copilot:
+    def __init__(self, world, link: CompanionLink, config: CopilotConfig) -> None:
+        # The companion's own view of the world: the map (terrain, obstacles, landing zones) from the
+        # scenario file, the mission (victims, hospital, zones) only from what is uploaded.
+        zones = ZoneSet()
+        self.world = replace(world, victims=(), zones=zones)
+        self.world.__dict__["landing_zones"] = world.landing_zones   # cached: do not rebuild
+        self.world.collision.zones = zones
+        self.link = link
+        self.config = config
+        self.options = config.planning
+        self.observer = StepObserver(world.frame, world.scenario.map.bounds())
+        ss = np.random.SeedSequence([config.seed, 191])
+        belief_ss, planner_ss, self.rollout_ss = ss.spawn(3)
+        self.belief_rng = np.random.default_rng(belief_ss)
+        self.planner_rng = np.random.default_rng(planner_ss)
+        self.status = MissionStatus(capacity=1)
+        self.belief: SIRBelief | None = None
+        self.agent: MissionAgent | None = None
+        self.ceiling = float(world.scenario.weather.ceiling_m)
+        self.have_victims = False
+        self.have_hospital = False
+        self.zone_keys: dict[tuple, str] = {}
+        self.pending_updates: list = []
+        self.pending_obs: Observation | None = None
+        self.first_obs_wall: float | None = None
+        self.executing = None             # (step, kind, decision or action)
+        self.on_ground = False
+        self.last_good: Advice | None = None
+        self.stats = CopilotStats()
+        self.last_timing = None
+        self.replanning = False
+
+    # ----- the loop -----------------------------------------------------------------------------
+    def run(self, should_stop=lambda: False) -> None:
+        try:
+            while not should_stop():
+                self.link.health.tick()
+                if self.link.error is not None:
+                    raise RuntimeError(f"MAVLink link failed: {self.link.error}")
+                self._drain(timeout=0.05)
+                if self.pending_obs is not None and self._ready():
+                    obs, self.pending_obs = self.pending_obs, None
+                    self._step(obs)
+        finally:
+            if self.agent is not None:
+                self.agent.close()
+            self.write_summary()
+
+    def _drain(self, timeout: float) -> None:
+        """Everything the link thread has queued (one instant's packets arrive together)."""
+        try:
+            msg = self.link.incoming.get(timeout=timeout)
+        except queue.Empty:
+            msg = None
+        while msg is not None:
+            self._on_message(msg)
+            try:
+                msg = self.link.incoming.get_nowait()
+            except queue.Empty:
+                msg = None
+        updates, rejections = self.link.inbox.take()
+        for why in rejections:
+            self._warn(f"upload refused: {why}")
+        self.pending_updates.extend(updates)
+        for u in updates:
+            if u.kind == "victims":
+                self.have_victims = True
+            elif u.kind == "hospital":
+                self.have_hospital = True
+
+    def _on_message(self, msg) -> None:
+        kind = msg.get_type()
+        if kind == "GLOBAL_POSITION_INT":
+            obs = self.observer.on_global_position(msg)
+            if obs is not None:
+                if self.pending_obs is not None:
+                    self.stats.gaps += 1      # an observation we never acted on: the belief steps over it
+                self.pending_obs = obs
+                self.stats.steps_observed += 1
+                if self.first_obs_wall is None:
+                    self.first_obs_wall = time.monotonic()
+            elif self.observer.last_reason:
+                self._warn(self.observer.last_reason)
+                self.observer.last_reason = ""
+        elif kind == "EXTENDED_SYS_STATE":
+            self.observer.on_extended_sys_state(msg)
+        elif kind == "SYS_STATUS":
+            self.observer.on_sys_status(msg)
+
+    def _ready(self) -> bool:
+        """The first advice needs the mission (or the wait for it to have expired)."""
+        if self.agent is not None or (self.have_victims and self.have_hospital):
+            return True
+        waited = time.monotonic() - (self.first_obs_wall or time.monotonic())
+        if waited < self.config.mission_wait_s:
+            return False
+        missing = [n for n, ok in (("victims", self.have_victims), ("hospital", self.have_hospital)) if not ok]
+        self._warn(f"no {' or '.join(missing)} uploaded: planning without")
+        self.have_victims = self.have_hospital = True
+        return True
+
+    # ----- one step -----------------------------------------------------------------------------
+    def _step(self, obs: Observation) -> None:
+        k = obs.step
+        try:
+            self._finish_previous(obs)
+            zones, changed = self._apply_updates()
+            if self.belief is None:
+                self._start_belief(obs)
+            if self.agent is None:
+                self.agent = MissionAgent(self.world, self.options, self.status, self.belief, self.planner_rng,
+                                          self.rollout_ss)
+                changed = False
+            advice = self._decide(obs, zones, changed)
+            self.link.health.report_fault(None)
+        except Exception as exc:  # never silent: warn, advise from the last good plan, plan afresh next step
+            self.stats.faults += 1
+            self.link.health.report_fault(repr(exc))
+            self._warn(f"planner fault at k{k}: {type(exc).__name__}")
+            self.stats.warnings.append(traceback.format_exc(limit=4))
+            advice = self._fallback(obs)
+        self._publish(advice)
+        self.write_summary()
+
+    def _finish_previous(self, obs: Observation) -> None:
+        if self.executing is None:
+            return
+        step, kind, what = self.executing
+        self.executing = None
+        gap = obs.step - step
+        if kind == "land":
+            landed = self.observer.on_ground_at(obs.step)
+            if landed is None:   # no landed state reported: down and still, where the land was advised
+                ground = float(self.world.terrain.surface(obs.vector[0], obs.vector[1]))
+                landed = obs.vector[2] - ground < 15.0 and obs.ground_speed_mps < 1.0
+            if landed and gap >= 1:
+                victim = what.mission_action.victim
+                self.agent.landed(victim)
+                self.stats.pickups.append({"step": step, "victim": self.world.victims[victim].name})
+                self.link.statustext(SEVERITY_NOTICE, f"Pick-up: {self.world.victims[victim].name} on board")
+                self.on_ground = True
+                self._reset_belief_at(obs, speed=0.0)
+                return
+            # The pilot did not land (or the landing did not take): the belief steps with a hover.
+            self.belief.propagate(int(Action.HOLD))
+            self.belief.update(obs.vector)
+            self.agent.reset_planner()
+            return
+        if kind == "takeoff":
+            self.belief.update(obs.vector)
+            self.agent.reset_planner()
+            return
+        if kind == "hold":       # an advice without a tree (no mission yet, or a fallback)
+            for _ in range(max(gap, 1)):
+                self.belief.propagate(int(what))
+            self.belief.update(obs.vector)
+            if self.agent is not None:
+                self.agent.reset_planner()
+            return
+        if gap == 1:
+            self.last_timing = self.agent.observe(obs.vector, stop_now=not self.config.lockstep)
+            return
+        # Observations were missed: the pilot kept the last advice over the gap.
+        self.stats.gaps += 1
+        self.agent.abandon_step()
+        for _ in range(max(gap, 1)):
+            self.belief.propagate(int(what.action))
+        self.belief.update(obs.vector)
+        self.agent.reset_planner()
+
+    def _start_belief(self, obs: Observation) -> None:
+        s = self.world.scenario
+        start = self.world.start_state
+        full = float(s.fuel.full_kg)
+        fuel = full if self.observer.state.fuel_pct is None else full * self.observer.state.fuel_pct / 100.0
+        # At step 0 the scenario's start speed is the flight plan's; a late join takes the ground speed.
+        speed = float(start[SPEED]) if obs.step == 0 else obs.ground_speed_mps
+        state = make_state(*obs.vector, speed, fuel, self.ceiling)
+        self.belief = SIRBelief.around(self.world.model, state, self.options.belief, self.belief_rng)
+
+    def _reset_belief_at(self, obs: Observation, speed: float) -> None:
+        mean = self.belief.mean()
+        state = make_state(*obs.vector, speed, float(mean[FUEL]), self.ceiling)
+        fresh = SIRBelief.around(self.world.model, state, self.options.belief, self.belief_rng)
+        self.belief.particles[:] = fresh.particles
+        self.belief.log_weights[:] = 0.0
+
+    # ----- mission updates ------------------------------------------------------------------------
+    def _apply_updates(self) -> tuple[list, bool]:
+        updates, self.pending_updates = self.pending_updates, []
+        zones_added: list = []
+        changed = False
+        particles = self.belief.particles if self.belief is not None else self.world.start_state[None, :]
+        for u in updates:
+            if u.kind == "victims":
+                changed |= self._set_victims(u.victims, particles)
+            elif u.kind == "hospital":
+                self.world.hospital = u.hospital
+                if self.agent is not None:
+                    self._rebuild_agent()
+                    changed = True
+            elif u.kind == "zones":
+                added, removed = self._set_zones(u.zones)
+                if self.agent is not None and (added or removed):
+                    if removed:
+                        self.agent.reset_planner()
+                    self.agent.guide.on_zones(added, particles)
+                    zones_added += added
+                    changed = True
+            elif u.kind == "ceiling" and u.ceiling_m != self.ceiling:
+                self.ceiling = u.ceiling_m
+                if self.belief is not None:
+                    self.belief.set_ceiling(self.ceiling)
+                if self.agent is not None:
+                    self.agent.guide.on_ceiling(self.ceiling, particles)
+                    changed = True
+        if changed:
+            self.stats.replans += 1
+        self.replanning = changed
+        return zones_added, changed
+
+    def _set_victims(self, victims, particles) -> bool:
+        old = [(v.lat, v.lon) for v in self.world.victims]
+        new = [(v.lat, v.lon) for v in victims]
+        if new[:len(old)] == old:
+            # The list grew: earlier victims keep their index (and their status).
+            self.world.victims = tuple(self.world.victims) + tuple(victims[len(old):])
+            added = range(len(old), len(new))
+            for i in added:
+                self.status.known.add(i)
+                if self.agent is not None:
+                    self.agent.guide.on_victim(i, particles)
+            return bool(added) and self.agent is not None
+        # Another list: what was picked up stays on board; the rest is the new list.
+        board = {old[i] for i in self.status.on_board}
+        self.world.victims = tuple(victims)
+        self.status.known = set(range(len(new)))
+        self.status.on_board = {i for i, p in enumerate(new) if p in board}
+        self.status.attempted = set(self.status.on_board)
+        if self.agent is not None:
+            self._rebuild_agent()
+        return self.agent is not None
+
+    def _set_zones(self, zones) -> tuple[list, list]:
+        incoming = {_zone_key(z): z for z in zones}
+        added, removed = [], []
+        for key, z in incoming.items():
+            if key not in self.zone_keys:
+                name = f"{z.name} v{len(self.zone_keys) + 1}"
+                zone = replace(z, name=name)
+                self.world.zones.add(zone, active=True)
+                self.zone_keys[key] = name
+                added.append(zone)
+        for key, name in list(self.zone_keys.items()):
+            if key not in incoming:
+                self.world.zones.set_active(name, False)
+                del self.zone_keys[key]
+                removed.append(name)
+        return added, removed
+
+    def _rebuild_agent(self) -> None:
+        self.agent.close()
+        self.agent = MissionAgent(self.world, self.options, self.status, self.belief, self.planner_rng,
+                                  self.rollout_ss)
+
+    # ----- deciding -------------------------------------------------------------------------------
+    def _decide(self, obs: Observation, zones: list, changed: bool) -> Advice:
+        if self.on_ground:
+            landed = self.observer.on_ground_at(obs.step)
+            if landed is False:
+                self.on_ground = False
+        if self.on_ground:
+            # Sitting on the zone after a pick-up: the only way on is the vertical take-off.
+            mission = self.agent.guide.mission_action(self.belief.particles)
+            advice = self._advice(obs, Action.CLIMB, mission, flags=FLAG_GOAL_CONDITIONS * self.status.goal_conditions)
+            self.belief.propagate(int(Action.CLIMB))
+            self.executing = (obs.step, "takeoff", Action.CLIMB)
+            self.on_ground = False
+            self.stats.takeoffs += 1
+            return advice
+        t0 = time.perf_counter()
+        decision = self.agent.decide(changed, zones)
+        planning_ms = 1e3 * (time.perf_counter() - t0)
+        planner = decision.planner
+        q, counts = planner.abt.action_values()
+        if decision.action == Action.LAND:
+            value = float(planner.last_land_value)
+        else:
+            value = float(q[decision.action_index]) if counts[decision.action_index] > 0 else math.nan
+        timing = self.last_timing
+        episodes = (timing.episodes if timing is not None else 0)
+        if timing is not None:
+            planning_ms += 1e3 * timing.improve_s
+            self.stats.update_ms.append(round(timing.update_ms, 3))
+        self.last_timing = None
+        tree = planner.abt.tree
+        depth = int(tree.depth[:tree.size].max() - tree.depth[tree.root]) if tree.size else 0
+        flags = 0
+        if planner.problem.landing:
+            flags |= FLAG_LANDING_MODEL
+        if self.replanning:
+            flags |= FLAG_REPLANNING
+        if self.status.goal_conditions:
+            flags |= FLAG_GOAL_CONDITIONS
+        advice = self._advice(obs, decision.action, decision.mission_action, value=value, episodes=episodes,
+                              depth=max(depth, 0), planning_ms=planning_ms, flags=flags)
+        self.agent.begin(decision)
+        self.executing = (obs.step, "land" if decision.action == Action.LAND else "tree", decision)
+        self.stats.planning_ms.append(round(planning_ms, 1))
+        self.stats.episodes.append(int(episodes))
+        self.last_good = advice
+        return advice
+
+    def _advice(self, obs: Observation, action: Action, mission, value: float = math.nan, episodes: int = 0,
+                depth: int = 0, planning_ms: float = 0.0, flags: int = 0) -> Advice:
+        """The step's advice with the belief it was decided on (call before the action starts)."""
+        victim = mission.victim if mission.kind == "pickup" else None
+        label = (self.world.victims[victim].name if victim is not None else
+                 self.world.hospital.name if mission.kind == "deliver" else "")
+        info = self.belief.last_update
+        mean, std = self.belief.mean(), self.belief.std()
+        if mean[ALT] > mean[CEILING]:
+            flags |= FLAG_ABOVE_CEILING
+        return Advice(obs.step, obs.time_boot_ms, int(action), mission.kind,
+                      target_id=victim if victim is not None else UINT16_MAX, target=tuple(mission.target),
+                      target_label=label, expected_value=value, region=int(mission.region), episodes=episodes,
+                      tree_depth=depth, planning_ms=planning_ms, replans=self.stats.replans, flags=flags,
+                      ess=float(info.ess_before) if info is not None else math.nan, mean=mean, std=std,
+                      particles=int(self.belief.particles.shape[0]))
+
+    def _fallback(self, obs: Observation) -> Advice:
+        """The steering controller of the last good guide on the belief mean, or HOLD without one."""
+        action = Action.HOLD
+        mission_kind, target = "none", None
+        try:
+            if self.agent is not None and self.agent.planner is not None:
+                mean = self.belief.mean()
+                action = Action(int(self.agent.planner.problem.controller_actions(mean[None, :])[0]))
+                if self.last_good is not None:
+                    mission_kind, target = self.last_good.mission_kind, self.last_good.target
+            if self.agent is not None:
+                self.agent.reset_planner()
+        except Exception:
+            action = Action.HOLD
+        if action == Action.LAND:
+            action = Action.HOLD
+        self.executing = (obs.step, "hold", action) if self.belief is not None else None
+        if self.belief is None:
+            return Advice(obs.step, obs.time_boot_ms, int(action), mission_kind, target=target, flags=FLAG_STALE)
+        return Advice(obs.step, obs.time_boot_ms, int(action), mission_kind, target=target, flags=FLAG_STALE,
+                      mean=self.belief.mean(), std=self.belief.std(), particles=int(self.belief.particles.shape[0]))
+
+    def _publish(self, advice: Advice) -> None:
+        link = self.link
+        link.post(encode_advice(link.router.mav, self.world.frame, advice))
+        mean = advice.mean
+        link.statustext(SEVERITY_INFO, advice_text(advice, None if mean is None else (mean[0], mean[1])))
+        self.stats.advice_sent += 1
+
+    def _warn(self, text: str) -> None:
+        self.stats.warnings.append(text)
+        self.link.statustext(SEVERITY_WARNING, f"SM2P: {text}")
+
+    # ----- the record -------------------------------------------------------------------------
+    def summary(self) -> dict:
+        s = self.stats
+        mean = (lambda xs: round(float(np.mean(xs)), 3) if xs else None)
+        return {"advice_sent": s.advice_sent, "steps_observed": s.steps_observed, "gaps": s.gaps, "faults": s.faults,
+                "replans": s.replans, "takeoffs": s.takeoffs, "pickups": s.pickups,
+                "mean_planning_ms": mean(s.planning_ms), "mean_episodes_per_step": mean(s.episodes),
+                "mean_belief_update_ms": mean(s.update_ms), "telemetry_rejected": dict(self.observer.state.rejected),
+                "interval_results": {str(k): v for k, v in self.link.interval_results.items()},
+                "autopilot": list(self.link.autopilot) if self.link.autopilot else None,
+                "victims": [v.name for v in self.world.victims], "zones": sorted(self.zone_keys.values()),
+                "warnings": s.warnings[-20:], "link_events": self.link.events[-50:]}
+
+    def write_summary(self) -> None:
+        path = self.config.summary_path
+        if path is None:
+            return
+        tmp = Path(str(path) + ".tmp")
+        tmp.write_text(json.dumps(self.summary(), indent=1) + "\n")
+        tmp.replace(path)

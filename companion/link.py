@@ -1,0 +1,234 @@
+"""The companion's MAVLink link, in a thread of its own (SPEC section 7).
+
+The link thread owns the ports (any URL the SITL accepts: udpin/udpout/tcp/tcpin/serial), the tlog
+and the mission protocol; the decision loop never touches a socket. It
+- latches the vehicle's system id from the first autopilot HEARTBEAT (a component that is not a
+  ground station, an onboard computer or another companion; `system` pins it instead);
+- then sends the companion's HEARTBEAT (component 191, type ONBOARD_CONTROLLER, autopilot INVALID)
+  every second. Its system_status says what the thread sees of the planners: ACTIVE while the
+  decision loop makes progress, CRITICAL when it has stalled for `stall_s` or reported a fault --
+  the heartbeat never stops while the process lives;
+- asks the autopilot for the telemetry it needs with MAV_CMD_SET_MESSAGE_INTERVAL, re-sent until a
+  COMMAND_ACK answers (the result is kept per message);
+- answers mission, fence and rally uploads (mission_inbox.py) and keeps the cloud ceiling;
+- hands telemetry to the decision loop (`incoming`) and sends what the loop posts (`post`).
+"""
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import sm2p_dialect
+from companion.mission_inbox import MissionInbox
+from sm2p_dialect.links import open_endpoint
+from sm2p_dialect.mission_protocol import ProtocolTiming
+from sm2p_dialect.router import Router
+from sm2p_dialect.tlog import TlogWriter
+
+COMPANION_COMPONENT = 191          # MAV_COMP_ID_ONBOARD_COMPUTER
+MAV_TYPE_GCS = 6
+MAV_TYPE_ONBOARD_CONTROLLER = 18
+MAV_AUTOPILOT_INVALID = 8
+MAV_STATE_BOOT, MAV_STATE_ACTIVE, MAV_STATE_CRITICAL = 1, 4, 5
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+SEVERITY_WARNING, SEVERITY_NOTICE, SEVERITY_INFO = 4, 5, 6
+
+# What the belief needs (GLOBAL_POSITION_INT: the observation), and what helps it (the landed state
+# after a pick-up, the fuel gauge, the yaw); simulated-time microseconds.
+DEFAULT_INTERVALS_US = {33: 1_000_000, 30: 1_000_000, 245: 5_000_000, 1: 5_000_000}
+TELEMETRY = frozenset({"GLOBAL_POSITION_INT", "ATTITUDE", "EXTENDED_SYS_STATE", "SYS_STATUS", "HEARTBEAT",
+                       "STATUSTEXT", "SM2P_PILOT_REPORT"})
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    endpoints: tuple[str, ...] = ("udpin:0.0.0.0:14550",)
+    system: int | None = None               # None: latch from the autopilot's heartbeat
+    heartbeat_s: float = 1.0
+    stall_s: float = 20.0                   # decision loop silent this long: heartbeat says CRITICAL
+    intervals_us: dict = field(default_factory=lambda: dict(DEFAULT_INTERVALS_US))
+    command_retry_s: float = 1.5
+    command_retries: int = 5
+    timing: ProtocolTiming = ProtocolTiming()
+    tlog: Path | None = None
+
+
+class Health:
+    """The decision loop's pulse, read by the link thread for the heartbeat."""
+
+    def __init__(self) -> None:
+        self.last_tick = time.monotonic()
+        self.fault: str | None = None
+
+    def tick(self) -> None:
+        self.last_tick = time.monotonic()
+
+    def report_fault(self, text: str | None) -> None:
+        self.fault = text
+
+
+class CompanionLink:
+    def __init__(self, world, config: LinkConfig) -> None:
+        self.config = config
+        mod = sm2p_dialect.mavlink()
+        self.mod = mod
+        self.tlog = TlogWriter(config.tlog) if config.tlog is not None else None
+        self.router = Router(mod, config.system or 0, COMPANION_COMPONENT, self.tlog)
+        self.endpoints = []
+        try:
+            for url in config.endpoints:
+                ep = open_endpoint(url, "--connect")
+                self.endpoints.append(ep)
+                self.router.add(ep)
+        except Exception:
+            self.router.close()
+            raise
+        self.inbox = MissionInbox(self.router.mav, self.router.send, world, config.timing, log=self._log)
+        self.health = Health()
+        self.incoming: queue.SimpleQueue = queue.SimpleQueue()
+        self._outgoing: queue.SimpleQueue = queue.SimpleQueue()
+        self.autopilot: tuple[int, int] | None = None
+        # MAV_RESULT per requested message (-1: no answer after the retries); one command in flight
+        # at a time, as the command protocol has it (a COMMAND_ACK does not name the message).
+        self.interval_results: dict[int, int | None] = {mid: None for mid in config.intervals_us}
+        self._command_mid: int | None = None
+        self._command_tries = 0
+        self._next_interval_try = 0.0
+        self._next_heartbeat = 0.0
+        self.events: list[dict] = []
+        self.stats = {"heartbeats": 0, "posted": 0}
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.error: BaseException | None = None
+
+    # -- lifecycle ----------------------------------------------------------------------------
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, name="mavlink-link", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        self._drain_outgoing()
+        self.router.close()
+        if self.tlog is not None:
+            self.tlog.close()
+
+    @property
+    def bound_port(self) -> int | None:
+        """The local port of the first udpin endpoint (for an ephemeral `udpin:HOST:0`)."""
+        for ep in self.endpoints:
+            addr = getattr(ep, "bound_address", None)
+            if addr is not None:
+                return int(addr[1])
+        return None
+
+    @property
+    def latched(self) -> bool:
+        return self.autopilot is not None
+
+    # -- what the decision loop calls -----------------------------------------------------------
+    def post(self, msg) -> None:
+        """Send a message soon (from any thread)."""
+        self._outgoing.put(msg)
+
+    def statustext(self, severity: int, text: str) -> None:
+        self.post(self.router.mav.statustext_encode(severity, text[:50].encode("ascii", "replace")))
+
+    # -- the thread ------------------------------------------------------------------------------
+    def _log(self, event: str, data: dict) -> None:
+        self.events.append({"t": round(time.time(), 3), "event": event,
+                            **{k: (list(v) if isinstance(v, tuple) else v) for k, v in data.items()}})
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set():
+                for msg in self.router.poll(0.05):
+                    self._handle(msg)
+                self.inbox.poll()
+                now = time.monotonic()
+                if self.latched:
+                    if now >= self._next_heartbeat:
+                        self._heartbeat()
+                        self._next_heartbeat = now + self.config.heartbeat_s
+                    if now >= self._next_interval_try:
+                        self._request_intervals()
+                        self._next_interval_try = now + self.config.command_retry_s
+                self._drain_outgoing()
+                if self.tlog is not None:
+                    self.tlog.maybe_flush()
+        except BaseException as exc:  # the link itself broke: the decision loop sees it and stops
+            self.error = exc
+
+    def _drain_outgoing(self) -> None:
+        while True:
+            try:
+                msg = self._outgoing.get_nowait()
+            except queue.Empty:
+                return
+            if self.latched:
+                self.router.send(msg)
+                self.stats["posted"] += 1
+
+    def _heartbeat(self) -> None:
+        h = self.health
+        stalled = time.monotonic() - h.last_tick > self.config.stall_s
+        status = MAV_STATE_CRITICAL if (h.fault or stalled) else MAV_STATE_ACTIVE
+        self.router.send(self.router.mav.heartbeat_encode(MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0,
+                                                          status))
+        self.stats["heartbeats"] += 1
+
+    def _request_intervals(self) -> None:
+        """(Re-)send the one SET_MESSAGE_INTERVAL in flight, or start the next one."""
+        if self._command_mid is not None and self._command_tries > self.config.command_retries:
+            self.interval_results[self._command_mid] = -1
+            self._log("command_unanswered", {"command": MAV_CMD_SET_MESSAGE_INTERVAL, "message": self._command_mid})
+            self._command_mid = None
+        if self._command_mid is None:
+            waiting = [mid for mid, r in self.interval_results.items() if r is None]
+            if not waiting:
+                return
+            self._command_mid, self._command_tries = waiting[0], 0
+        mid = self._command_mid
+        sysid, compid = self.autopilot
+        self.router.send(self.router.mav.command_long_encode(sysid, compid, MAV_CMD_SET_MESSAGE_INTERVAL,
+                                                             self._command_tries, mid,
+                                                             self.config.intervals_us[mid], 0, 0, 0, 0, 0))
+        self._command_tries += 1
+
+    def _latch(self, msg) -> bool:
+        """The first autopilot heartbeat fixes the vehicle's system id."""
+        if msg.type in (MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER) or msg.autopilot == MAV_AUTOPILOT_INVALID:
+            return False
+        sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
+        if self.config.system is not None and sysid != self.config.system:
+            return False
+        self.autopilot = (sysid, compid)
+        self.router.system = sysid
+        self.router.mav.srcSystem = sysid
+        self._log("latched", {"system": sysid, "autopilot_component": compid})
+        return True
+
+    def _handle(self, msg) -> None:
+        kind = msg.get_type()
+        if kind == "HEARTBEAT" and self.autopilot is None:
+            self._latch(msg)
+        if self.autopilot is None:
+            return
+        if kind == "COMMAND_ACK" and msg.command == MAV_CMD_SET_MESSAGE_INTERVAL:
+            if self._command_mid is not None and msg.get_srcSystem() == self.autopilot[0]:
+                self.interval_results[self._command_mid] = int(msg.result)
+                self._command_mid = None
+                self._next_interval_try = 0.0     # the next request right away
+            return
+        if kind == "SM2P_CLOUD_CEILING":
+            self.inbox.on_ceiling(msg)
+            return
+        if self.inbox.handle(msg):
+            return
+        if msg.get_srcSystem() == self.autopilot[0] and kind in TELEMETRY:
+            self.incoming.put(msg)

@@ -1,0 +1,56 @@
+"""One companion session: the link thread and the decision loop of copilot.py, with the files a run
+leaves (the companion's tlog and its summary JSON) and signal handling (nothing is lost on Ctrl-C).
+"""
+from __future__ import annotations
+
+import signal
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from companion.copilot import Copilot, CopilotConfig
+from companion.link import CompanionLink, LinkConfig
+
+
+@dataclass(frozen=True)
+class SessionOptions:
+    endpoints: tuple[str, ...] = ("udpin:0.0.0.0:14550",)
+    system: int | None = None
+    copilot: CopilotConfig = field(default_factory=CopilotConfig)
+    out_dir: Path = Path("out")
+    name: str = "companion"
+    tlog: bool = True
+
+
+class CompanionSession:
+    def __init__(self, world, options: SessionOptions) -> None:
+        out = Path(options.out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        self.tlog_path = out / f"{options.name}.tlog" if options.tlog else None
+        self.summary_path = out / f"{options.name}.json"
+        self.link = CompanionLink(world, LinkConfig(endpoints=tuple(options.endpoints), system=options.system,
+                                                    tlog=self.tlog_path))
+        config = CopilotConfig(**{**options.copilot.__dict__, "summary_path": self.summary_path})
+        self.copilot = Copilot(world, self.link, config)
+        self._stop = threading.Event()
+        self.stop_reason: str | None = None
+
+    def stop(self, reason: str) -> None:
+        self.stop_reason = reason
+        self._stop.set()
+
+    def run(self, until=lambda: False) -> dict:
+        """Fly until `until()` is true or a stop; the summary (also written to summary_path)."""
+        previous = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                previous[sig] = signal.signal(sig, lambda num, frame: self.stop(signal.Signals(num).name))
+        self.link.start()
+        try:
+            self.copilot.run(lambda: self._stop.is_set() or until())
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+            self.link.stop()
+            self.copilot.write_summary()
+        return self.copilot.summary()

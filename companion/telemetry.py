@@ -1,0 +1,101 @@
+"""The aircraft's telemetry as the planner's observations (the companion's side of SPEC section 7).
+
+One observation per 5 s decision epoch: step k is time_boot_ms // 5000 of the autopilot's
+GLOBAL_POSITION_INT; its lat/lon (degE7) go to the mission map's local frame, alt (mm MSL) and hdg
+(cdeg) complete eq. 3's [north, east, altitude, heading]. The autopilot repeats the step's sample
+(1 Hz, and keep-alives in lockstep): only the first sample of a new step is an observation.
+
+Everything is validated as it arrives, because a MAVLink stream is user input: a sample with an
+unknown heading (UINT16_MAX), a position outside the map, a non-finite value or a time going back
+is rejected, counted and named in the reason; it never reaches the belief.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+MS_PER_STEP = 5000
+UNKNOWN_HDG = 65535
+MAV_LANDED_STATE_ON_GROUND = 1
+MAV_LANDED_STATE_IN_AIR = 2
+
+
+@dataclass(frozen=True)
+class Observation:
+    step: int
+    time_boot_ms: int
+    vector: np.ndarray          # [north, east, altitude MSL, heading rad] (eq. 3)
+    ground_speed_mps: float     # from vx/vy (cm/s), for the first belief only
+    lat: float
+    lon: float
+
+
+@dataclass
+class TelemetryState:
+    """What the companion knows of the aircraft besides the observations."""
+
+    landed_state: int = 0               # MAV_LANDED_STATE of the latest EXTENDED_SYS_STATE (0: unknown)
+    landed_state_ms: int = -1           # time_boot_ms of the GLOBAL_POSITION_INT it arrived after
+    fuel_pct: int | None = None         # SYS_STATUS battery_remaining (the SITL: fuel in % of full)
+    system_status: int | None = None    # the autopilot HEARTBEAT's MAV_STATE
+    rejected: dict[str, int] = field(default_factory=dict)
+
+
+class StepObserver:
+    """Turns GLOBAL_POSITION_INT samples into one `Observation` per step."""
+
+    def __init__(self, frame, bounds) -> None:
+        self.frame = frame
+        self.bounds = bounds
+        self.last_step = -1
+        self.last_ms = -1
+        self.state = TelemetryState()
+        self.last_reason = ""
+
+    def _reject(self, why: str) -> None:
+        self.state.rejected[why] = self.state.rejected.get(why, 0) + 1
+        self.last_reason = why
+
+    def on_global_position(self, msg) -> Observation | None:
+        """The observation of a new step, or None (a repeat of the current step, or rejected)."""
+        ms = int(msg.time_boot_ms)
+        step = ms // MS_PER_STEP
+        if step == self.last_step:
+            return None
+        if ms < self.last_ms:
+            # A reboot of the autopilot or a stale packet: never step the belief backwards.
+            self._reject("GLOBAL_POSITION_INT time_boot_ms went back")
+            return None
+        lat, lon = msg.lat * 1e-7, msg.lon * 1e-7
+        alt = msg.alt * 1e-3
+        if msg.hdg == UNKNOWN_HDG or not 0 <= msg.hdg < 36000:
+            self._reject("GLOBAL_POSITION_INT hdg unknown")
+            return None
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0 and math.isfinite(alt)):
+            self._reject("GLOBAL_POSITION_INT lat/lon out of range")
+            return None
+        if not bool(self.bounds.contains(lat, lon)):
+            self._reject("GLOBAL_POSITION_INT outside the mission map")
+            return None
+        n, e = self.frame.to_local(lat, lon)
+        hdg = math.radians(msg.hdg / 100.0)
+        hdg = (hdg + math.pi) % (2.0 * math.pi) - math.pi
+        self.last_step, self.last_ms = step, ms
+        return Observation(step, ms, np.array([float(n), float(e), alt, hdg]),
+                           math.hypot(msg.vx, msg.vy) / 100.0, lat, lon)
+
+    def on_extended_sys_state(self, msg) -> None:
+        self.state.landed_state = int(msg.landed_state)
+        self.state.landed_state_ms = self.last_ms
+
+    def on_sys_status(self, msg) -> None:
+        if 0 <= msg.battery_remaining <= 100:
+            self.state.fuel_pct = int(msg.battery_remaining)
+
+    def on_ground_at(self, step: int) -> bool | None:
+        """The autopilot's landed state reported during `step` (None when it reported none then)."""
+        if self.state.landed_state == 0 or self.state.landed_state_ms // MS_PER_STEP != step:
+            return None
+        return self.state.landed_state == MAV_LANDED_STATE_ON_GROUND

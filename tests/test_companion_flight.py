@@ -1,0 +1,99 @@
+"""The companion flying the SITL over MAVLink: in lockstep every step gets its advice, the pilot follows
+it, scenario 2's no-fly zone reaches the companion as a fence; `sm2p fly` end to end as a process, its
+files (outcome, both tlogs, summary) and its usage errors."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+
+from pymavlink import mavutil
+
+import sm2p_dialect
+from companion_support import FAST_PLANNING, running_companion
+from test_sitl_support import running_sitl, world
+
+
+def test_lockstep_flight_every_step_advised(tmp_path):
+    w = world("1")
+    with running_companion(tmp_path / "c", w) as (session, port):
+        with running_sitl(tmp_path / "s", endpoints=(f"udpout:127.0.0.1:{port}",), speedup=float("inf"),
+                          lockstep=True, lockstep_timeout_s=20.0, max_steps=14) as (run, _):
+            run_thread_wait(run, 120)
+    sitl = run.sitl
+    assert sitl.ac.outcome is not None and sitl.ac.outcome.cause == "step_limit"
+    assert sitl.lockstep_timeouts == 0
+    assert sitl.pilot.stats["with_advice"] == 14 and sitl.pilot.stats["without_advice"] == 0
+    s = session.copilot.summary()
+    assert s["advice_sent"] >= 14 and s["faults"] == 0 and s["gaps"] == 0
+    assert s["victims"] == ["Victim #1"] and s["autopilot"] == [1, 1]
+    assert s["interval_results"]["33"] == 0
+
+
+def test_scenario_2_zone_arrives_as_a_fence_and_is_repaired(tmp_path):
+    w = world("2")
+    # Enough episodes to climb over the ridge ahead of scenario 2's start (24 a step hit it at step 6).
+    planning = replace(FAST_PLANNING, budget_episodes=160)
+    with running_companion(tmp_path / "c", w, planning=planning) as (session, port):
+        with running_sitl(tmp_path / "s", scenario="2", endpoints=(f"udpout:127.0.0.1:{port}",),
+                          speedup=float("inf"), lockstep=True, lockstep_timeout_s=20.0, max_steps=18) as (run, _):
+            run_thread_wait(run, 150)
+    s = session.copilot.summary()
+    assert run.sitl.lockstep_timeouts == 0
+    assert s["zones"], s            # the block_current_leg circle of step 15
+    assert s["replans"] >= 1 and s["faults"] == 0
+
+
+def run_thread_wait(run, seconds: float) -> None:
+    import time
+
+    deadline = time.monotonic() + seconds
+    while run.sitl.ac.outcome is None and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert run.sitl.ac.outcome is not None, "the flight did not end in time"
+
+
+def _fly(tmp_path, *args, timeout=300):
+    cmd = [sys.executable, "-m", "companion.cli", "fly", "--out-dir", str(tmp_path), "--run-name", "f", "--no-map",
+           "--quiet", *args]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+
+
+def test_fly_end_to_end_writes_its_files(tmp_path):
+    proc = _fly(tmp_path, "--episodes", "24", "--particles", "300", "--max-steps", "8")
+    assert proc.returncode == 3, proc.stderr                       # the step limit: a failed mission
+    line = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert line["command"] == "fly" and line["outcome"] == "failure" and line["cause"] == "step_limit"
+    assert line["steps"] == 8 and line["companion"]["advice_sent"] >= 8
+    outcome = json.loads((tmp_path / "f.json").read_text())
+    assert outcome["pilot"]["with_advice"] == 8
+    summary = json.loads((tmp_path / "f-companion.json").read_text())
+    assert summary["advice_sent"] == line["companion"]["advice_sent"]
+    # Both tlogs are pymavlink tlogs; the companion's advice is in both (sent by one, received by the other).
+    for path in (tmp_path / "f.tlog", tmp_path / "f-companion.tlog"):
+        log = sm2p_dialect.connection(str(path))
+        steps = []
+        while True:
+            m = log.recv_match()      # (type= filters by the ids of mavutil's global dialect: not ours)
+            if m is None:
+                break
+            if m.get_type() != "SM2P_ADVICE":
+                continue
+            assert (m.get_srcSystem(), m.get_srcComponent()) == (1, 191)
+            steps.append(m.step)
+        assert sorted(set(steps)) == list(range(8)), path
+    plain = mavutil.mavlink_connection(str(tmp_path / "f-companion.tlog"))
+    assert plain.recv_match(type="HEARTBEAT") is not None
+
+
+def test_fly_and_companion_usage_errors_are_one_line(tmp_path):
+    for args, flag in ((["--scenario", "9"], "9: scenario file not found"), (["--pilot-deviation", "2"], "--pilot-deviation"),
+                       (["--budget", "0"], "--budget"), (["--terrain", str(tmp_path / "none.hgt")], "terrain file not found")):
+        proc = _fly(tmp_path, *args, timeout=60)
+        assert proc.returncode == 2, (args, proc.stderr)
+        assert flag in proc.stderr and "Traceback" not in proc.stderr
+        assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    bad = subprocess.run([sys.executable, "-m", "companion.cli", "companion", "--connect", "udp:nowhere",
+                          "--out-dir", str(tmp_path)], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "--connect udp:nowhere" in bad.stderr and "Traceback" not in bad.stderr

@@ -1,0 +1,166 @@
+"""The companion at message level, against a scripted autopilot (system 7) on loopback UDP: the id it
+latches, its heartbeat, its telemetry requests, the mission it accepts or refuses, the advice it
+publishes, what it does with bad telemetry, and how it survives a planner fault."""
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from companion_support import FakeAutopilot, running_companion
+from scenarios.helicopter import Action
+from sm2p_dialect.mission_protocol import MISSION
+from sm2p_dialect.plan_items import victim_items
+from test_sitl_support import world
+
+
+@pytest.fixture
+def w1():
+    return world("1")
+
+
+def _start(w):
+    s = w.start_state
+    return float(s[0]), float(s[1]), float(s[2]), float(s[3])
+
+
+def test_latches_the_system_id_heartbeats_and_asks_for_telemetry(tmp_path, w1):
+    with running_companion(tmp_path, w1) as (session, port):
+        ap = FakeAutopilot(port, w1, system=7)
+        try:
+            hb = ap.wait("HEARTBEAT", where=lambda m: m.get_srcComponent() == 191)
+            assert hb.get_srcSystem() == 7 and hb.type == 18 and hb.autopilot == 8
+            assert hb.system_status == 4                       # ACTIVE
+            ap.pump(1.5)
+            requested = {int(p1): p2 for cmd, p1, p2, _ in ap.acked_commands if cmd == 511}
+            assert requested.get(33) == 1_000_000               # GLOBAL_POSITION_INT at 1 Hz
+            assert {30, 245, 1} <= set(requested)
+            beats = [m for m in ap.received if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 191]
+            assert len(beats) >= 2
+        finally:
+            ap.close()
+    assert session.link.interval_results[33] == 0
+
+
+def test_advice_every_step_after_the_mission_upload(tmp_path, w1):
+    n, e, alt, yaw = _start(w1)
+    with running_companion(tmp_path, w1) as (session, port):
+        ap = FakeAutopilot(port, w1)
+        try:
+            ap.wait("HEARTBEAT", where=lambda m: m.get_srcComponent() == 191)
+            ap.upload_mission()
+            advice = []
+            for k in range(3):
+                ap.position(k, n + 250.0 * k * math.cos(yaw), e + 250.0 * k * math.sin(yaw), alt, yaw)
+                a = ap.wait("SM2P_ADVICE", where=lambda m, k=k: m.step == k)
+                advice.append(a)
+            texts = [m.text for m in ap.received if m.get_type() == "STATUSTEXT"]
+        finally:
+            ap.close()
+    for k, a in enumerate(advice):
+        assert a.get_srcSystem() == 7 and a.get_srcComponent() == 191
+        assert a.time_boot_ms == 5000 * k
+        assert 0 <= a.suggested_action <= int(Action.LAND)
+        assert a.mission_action == 1                             # MOVE toward Victim #1's zone
+        assert a.particles == 300 and a.episodes >= 0
+        lat, lon = w1.frame.to_geodetic(n, e)
+        assert abs(a.mean_lat * 1e-7 - float(lat)) < 0.02 and abs(a.mean_lon * 1e-7 - float(lon)) < 0.02
+        assert math.isfinite(a.expected_value) and a.position_std > 0
+    assert any(t.startswith("k0 ") for t in texts)
+    summary = json.loads((tmp_path / "companion.json").read_text())
+    assert summary["victims"] == ["Victim #1"] and summary["advice_sent"] == 3
+
+
+def test_a_victim_at_sea_is_refused_and_the_old_plan_kept(tmp_path, w1):
+    with running_companion(tmp_path, w1) as (session, port):
+        ap = FakeAutopilot(port, w1)
+        try:
+            ap.wait("HEARTBEAT", where=lambda m: m.get_srcComponent() == 191)
+            ap.upload_mission()
+            v = w1.victims[0]
+            sea = (42.70, 9.50)                                   # the sea east of Bastia, inside the map
+            up = ap.upload(MISSION, victim_items([(v.lat, v.lon, v.elevation), (sea[0], sea[1], 0.0)]))
+            assert up.result == 11                               # MAV_MISSION_INVALID_PARAM5_X
+            up = ap.upload(MISSION, victim_items([(v.lat, v.lon, v.elevation), (10.0, 10.0, 0.0)]))
+            assert up.result == 11
+            ap.pump(0.3)
+            texts = [m.text for m in ap.received if m.get_type() == "STATUSTEXT"]
+        finally:
+            ap.close()
+    assert session.link.inbox.receiver.stats["uploads_rejected"] == 2
+    assert any("upload refused" in t for t in texts) or session.copilot.stats.warnings
+
+
+def test_bad_telemetry_is_rejected_and_named(tmp_path, w1):
+    n, e, alt, yaw = _start(w1)
+    with running_companion(tmp_path, w1) as (session, port):
+        ap = FakeAutopilot(port, w1)
+        try:
+            ap.wait("HEARTBEAT", where=lambda m: m.get_srcComponent() == 191)
+            ap.upload_mission()
+            ap.position(0, n, e, alt, yaw, hdg_cdeg=65535)          # heading unknown
+            ap.mav.global_position_int_send(5000, 10 * 10**7, 10 * 10**7, 500_000, 0, 0, 0, 0, 0)  # off the map
+            warn = ap.wait("STATUSTEXT", where=lambda m: "outside the mission map" in m.text)
+            assert warn.severity == 4
+            ap.position(2, n, e, alt, yaw)                           # a good one is used
+            a = ap.wait("SM2P_ADVICE")
+        finally:
+            ap.close()
+    assert a.step == 2
+    rejected = session.copilot.observer.state.rejected
+    assert rejected == {"GLOBAL_POSITION_INT hdg unknown": 1, "GLOBAL_POSITION_INT outside the mission map": 1}
+
+
+def test_a_planner_fault_keeps_the_heartbeat_and_advises_from_the_last_plan(tmp_path, w1, monkeypatch):
+    from planners.heli.agent import MissionAgent
+
+    n, e, alt, yaw = _start(w1)
+    real = MissionAgent.decide
+    calls = {"n": 0}
+
+    def flaky(self, *args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise FloatingPointError("injected")
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(MissionAgent, "decide", flaky)
+    with running_companion(tmp_path, w1) as (session, port):
+        ap = FakeAutopilot(port, w1)
+        try:
+            ap.wait("HEARTBEAT", where=lambda m: m.get_srcComponent() == 191)
+            ap.upload_mission()
+            got = []
+            for k in range(3):
+                ap.position(k, n + 250.0 * k * math.cos(yaw), e + 250.0 * k * math.sin(yaw), alt, yaw)
+                got.append(ap.wait("SM2P_ADVICE", where=lambda m, k=k: m.step == k))
+            ap.pump(1.2)
+        finally:
+            ap.close()
+    stale = [a.step for a in got if a.flags & 2]
+    assert stale == [1] and got[1].suggested_action != int(Action.LAND)
+    assert not got[2].flags & 2                                     # planned afresh the next step
+    texts = [m.text for m in ap.received if m.get_type() == "STATUSTEXT"]
+    assert any("planner fault at k1" in t for t in texts)
+    beats = [m for m in ap.received if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 191]
+    assert beats and beats[-1].system_status == 4                   # ACTIVE again after the good step
+    assert session.copilot.stats.faults == 1
+
+
+def test_missed_observations_step_the_belief_over_the_gap(tmp_path, w1):
+    n, e, alt, yaw = _start(w1)
+    with running_companion(tmp_path, w1) as (session, port):
+        ap = FakeAutopilot(port, w1)
+        try:
+            ap.wait("HEARTBEAT", where=lambda m: m.get_srcComponent() == 191)
+            ap.upload_mission()
+            ap.position(0, n, e, alt, yaw)
+            ap.wait("SM2P_ADVICE", where=lambda m: m.step == 0)
+            ap.position(3, n, e, alt, yaw)                           # steps 1 and 2 never arrived
+            a = ap.wait("SM2P_ADVICE", where=lambda m: m.step == 3)
+        finally:
+            ap.close()
+    assert session.copilot.stats.gaps == 1
+    assert not a.flags & 2 and session.copilot.stats.faults == 0     # re-planned, not a fallback
+    assert math.isfinite(a.expected_value)
