@@ -160,6 +160,29 @@ def run_fly(args) -> int:
     return code if code in (0, 3, 130, 143) else 1
 
 
+# ----- sm2p replay ------------------------------------------------------------------------------
+def run_replay(args) -> int:
+    from companion.replay import replay
+    from scenarios.world import load_world
+
+    path = Path(args.tlog)
+    if not path.is_file():
+        raise UserError(f"{path}: tlog not found")
+    out = Path(args.out) if args.out else None
+    if out is not None and not out.parent.is_dir():
+        raise UserError(f"--out {out}: directory {out.parent} does not exist")
+    world = load_world(args.scenario, terrain=args.terrain)
+    result = replay(path, world, _copilot_config(args, lockstep=True))
+    if out is not None:
+        with out.open("w", encoding="utf-8") as fh:
+            for rec in result.steps:
+                fh.write(json.dumps(rec) + "\n")
+    print(json.dumps({"command": "replay", "tlog": str(path), "advice": len(result.steps),
+                      "recorded_advice": result.recorded, "agreement": result.agreement,
+                      **_short(result.summary)}))
+    return 0
+
+
 def register(subparsers, bench) -> None:
     p = subparsers.add_parser(
         "fly", help="the main job: fly a scenario end to end, SITL helicopter <-> companion over MAVLink",
@@ -203,3 +226,16 @@ def register(subparsers, bench) -> None:
     c.add_argument("--no-tlog", action="store_true", help="do not write a tlog")
     _add_planning_args(c)
     c.set_defaults(func=run_companion)
+
+    r = subparsers.add_parser(
+        "replay", help="a recorded tlog through the companion again, its advice compared with the recorded one",
+        description="Read a tlog (the SITL's or the companion's), latch the vehicle, take the recorded uploads and "
+                    "telemetry, and decide every step again. With --episodes and the recorded run's --seed and "
+                    "--particles the advice is the recorded advice step for step.")
+    r.add_argument("tlog", help="the .tlog file")
+    r.add_argument("--scenario", default="1", help="the mission map: 1, 2, 3 or a scenario .toml (default 1)")
+    r.add_argument("--terrain", help="terrain file (default: $SM2P_TERRAIN, else the scenario's)")
+    r.add_argument("--seed", type=int, default=0, help="planner seed of the recorded run (default 0)")
+    r.add_argument("--out", metavar="FILE.jsonl", help="one JSON line per step's advice")
+    _add_planning_args(r)
+    r.set_defaults(func=run_replay)

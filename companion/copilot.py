@@ -76,7 +76,7 @@ def _zone_key(z) -> tuple:
 
 
 class Copilot:
-    def __init__(self, world, link: CompanionLink, config: CopilotConfig) -> None:
+    def __init__(self, world, link: CompanionLink, config: CopilotConfig, clock=time.monotonic) -> None:
         # The companion's own view of the world: the map (terrain, obstacles, landing zones) from the
         # scenario file, the mission (victims, hospital, zones) only from what is uploaded.
         zones = ZoneSet()
@@ -85,6 +85,7 @@ class Copilot:
         self.world.collision.zones = zones
         self.link = link
         self.config = config
+        self.clock = clock                # wall time live; the log's time in a replay
         self.options = config.planning
         self.observer = StepObserver(world.frame, world.scenario.map.bounds())
         ss = np.random.SeedSequence([config.seed, 191])
@@ -116,13 +117,14 @@ class Copilot:
                 if self.link.error is not None:
                     raise RuntimeError(f"MAVLink link failed: {self.link.error}")
                 self._drain(timeout=0.05)
-                if self.pending_obs is not None and self._ready():
-                    obs, self.pending_obs = self.pending_obs, None
-                    self._step(obs)
+                self.maybe_step()
         finally:
-            if self.agent is not None:
-                self.agent.close()
-            self.write_summary()
+            self.close()
+
+    def close(self) -> None:
+        if self.agent is not None:
+            self.agent.close()
+        self.write_summary()
 
     def _drain(self, timeout: float) -> None:
         """Everything the link thread has queued (one instant's packets arrive together)."""
@@ -131,11 +133,18 @@ class Copilot:
         except queue.Empty:
             msg = None
         while msg is not None:
-            self._on_message(msg)
+            self.feed(msg)
             try:
                 msg = self.link.incoming.get_nowait()
             except queue.Empty:
                 msg = None
+
+    def feed(self, msg) -> None:
+        """One telemetry message from the autopilot."""
+        self._on_message(msg)
+
+    def maybe_step(self) -> bool:
+        """Take the accepted uploads; decide when a new step's observation waits. True if it did."""
         updates, rejections = self.link.inbox.take()
         for why in rejections:
             self._warn(f"upload refused: {why}")
@@ -145,18 +154,22 @@ class Copilot:
                 self.have_victims = True
             elif u.kind == "hospital":
                 self.have_hospital = True
+        if self.pending_obs is None or not self._ready():
+            return False
+        obs, self.pending_obs = self.pending_obs, None
+        self._step(obs)
+        return True
 
     def _on_message(self, msg) -> None:
         kind = msg.get_type()
         if kind == "GLOBAL_POSITION_INT":
             obs = self.observer.on_global_position(msg)
             if obs is not None:
-                if self.pending_obs is not None:
-                    self.stats.gaps += 1      # an observation we never acted on: the belief steps over it
+                # A newer step replaces one never acted on; _finish_previous steps the belief over it.
                 self.pending_obs = obs
                 self.stats.steps_observed += 1
                 if self.first_obs_wall is None:
-                    self.first_obs_wall = time.monotonic()
+                    self.first_obs_wall = self.clock()
             elif self.observer.last_reason:
                 self._warn(self.observer.last_reason)
                 self.observer.last_reason = ""
@@ -169,7 +182,7 @@ class Copilot:
         """The first advice needs the mission (or the wait for it to have expired)."""
         if self.agent is not None or (self.have_victims and self.have_hospital):
             return True
-        waited = time.monotonic() - (self.first_obs_wall or time.monotonic())
+        waited = self.clock() - (self.first_obs_wall if self.first_obs_wall is not None else self.clock())
         if waited < self.config.mission_wait_s:
             return False
         missing = [n for n, ok in (("victims", self.have_victims), ("hospital", self.have_hospital)) if not ok]
@@ -443,7 +456,11 @@ class Copilot:
     def summary(self) -> dict:
         s = self.stats
         mean = (lambda xs: round(float(np.mean(xs)), 3) if xs else None)
-        return {"advice_sent": s.advice_sent, "steps_observed": s.steps_observed, "gaps": s.gaps, "faults": s.faults,
+        o = self.options
+        return {"config": {"seed": self.config.seed, "budget_s": o.budget_s, "episodes": o.budget_episodes,
+                           "particles": o.belief.num_particles, "lockstep": self.config.lockstep,
+                           "region": o.region_mode},
+                "advice_sent": s.advice_sent, "steps_observed": s.steps_observed, "gaps": s.gaps, "faults": s.faults,
                 "replans": s.replans, "takeoffs": s.takeoffs, "pickups": s.pickups,
                 "mean_planning_ms": mean(s.planning_ms), "mean_episodes_per_step": mean(s.episodes),
                 "mean_belief_update_ms": mean(s.update_ms), "telemetry_rejected": dict(self.observer.state.rejected),

@@ -97,3 +97,20 @@ def test_fly_and_companion_usage_errors_are_one_line(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "companion.cli", "companion", "--connect", "udp:nowhere",
                           "--out-dir", str(tmp_path)], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "--connect udp:nowhere" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_replaying_the_flights_tlog_gives_the_same_advice(tmp_path):
+    proc = _fly(tmp_path, "--episodes", "24", "--particles", "300", "--max-steps", "10")
+    assert proc.returncode == 3, proc.stderr
+    for tlog in ("f-companion.tlog", "f.tlog"):
+        out = tmp_path / f"{tlog}.jsonl"
+        rep = subprocess.run([sys.executable, "-m", "companion.cli", "replay", str(tmp_path / tlog), "--episodes",
+                              "24", "--particles", "300", "--out", str(out)], capture_output=True, text=True,
+                             timeout=300)
+        assert rep.returncode == 0, rep.stderr
+        line = json.loads(rep.stdout.strip().splitlines()[-1])
+        assert line["advice"] == 10 and line["recorded_advice"] == 10
+        assert line["agreement"] == 1.0, out.read_text()
+    bad = subprocess.run([sys.executable, "-m", "companion.cli", "replay", str(tmp_path / "f.json")],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
