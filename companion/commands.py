@@ -110,13 +110,18 @@ def run_fly(args) -> int:
     name = args.run_name or f"fly-{world.scenario.name}-seed{seed}-{time.strftime('%Y%m%d-%H%M%S')}"
     if not args.no_map:
         write_map(world, out_dir / f"{name}_map.png", dpi=110)
-    options = SessionOptions(endpoints=("udpin:127.0.0.1:0",), copilot=_copilot_config(args, lockstep=True),
+    realtime = args.realtime is not None
+    if realtime and not args.episodes:
+        # The advice must reach the pilot inside the step's wall window (5/K s): plan at most half of it.
+        args.budget = min(args.budget, 0.5 * 5.0 / args.realtime)
+    options = SessionOptions(endpoints=("udpin:127.0.0.1:0",), copilot=_copilot_config(args, lockstep=not realtime),
                              out_dir=out_dir, name=f"{name}-companion")
     session = CompanionSession(world, options)
     port = session.link.bound_port
     budget = args.budget if not args.episodes else 1.0
-    cmd = [sys.executable, "-m", "companion.cli", "sitl", "--scenario", args.scenario, "--seed", str(seed),
-           "--lockstep", "--speedup", "inf", "--lockstep-timeout", f"{max(15.0, 4 * budget + 10):g}",
+    timing = (["--speedup", f"{args.realtime:g}"] if realtime else
+              ["--lockstep", "--speedup", "inf", "--lockstep-timeout", f"{max(15.0, 4 * budget + 10):g}"])
+    cmd = [sys.executable, "-m", "companion.cli", "sitl", "--scenario", args.scenario, "--seed", str(seed), *timing,
            "--endpoint", f"udpout:127.0.0.1:{port}", "--out-dir", str(out_dir), "--run-name", name,
            "--pilot-deviation", str(args.pilot_deviation), "--pilot-delay", str(args.pilot_delay)]
     if args.terrain:
@@ -125,7 +130,8 @@ def run_fly(args) -> int:
         cmd += ["--max-steps", str(args.max_steps)]
     if args.quiet:
         cmd.append("--quiet")
-    print(f"sm2p fly: {world.scenario.name} seed {seed}, SITL (lockstep) <-> companion on udp 127.0.0.1:{port}, "
+    mode = f"real time x{args.realtime:g}" if realtime else "lockstep"
+    print(f"sm2p fly: {world.scenario.name} seed {seed}, SITL ({mode}) <-> companion on udp 127.0.0.1:{port}, "
           f"{f'{args.episodes} episodes' if args.episodes else f'{args.budget:g} s'} per step -> {out_dir}/{name}.*",
           file=sys.stderr, flush=True)
     # The SITL ignores the terminal's Ctrl-C (its own process group): we stop it, so that the
@@ -201,6 +207,10 @@ def register(subparsers, bench) -> None:
     p.add_argument("--pilot-delay", type=float, default=0.0, metavar="P",
                    help="the simulated pilot applies the previous step's advice with probability P")
     p.add_argument("--max-steps", type=positive_int, default=None, help="override the scenario's step limit")
+    p.add_argument("--realtime", type=_positive_float, default=None, metavar="K",
+                   help="instead of lockstep, the SITL runs K times faster than real time and the pilot acts at the "
+                        "end of each step's 5/K s window with whatever advice has arrived (the budget is capped at "
+                        "half the window)")
     p.add_argument("--no-map", action="store_true", help="do not draw the map picture")
     p.add_argument("--quiet", action="store_true", help="no SITL progress lines on stderr")
     _add_planning_args(p)

@@ -114,3 +114,16 @@ def test_replaying_the_flights_tlog_gives_the_same_advice(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "companion.cli", "replay", str(tmp_path / "f.json")],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "Traceback" not in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_real_time_every_step_advised_inside_its_window(tmp_path):
+    """Not lockstep: the SITL paces 0.5 s a step and the pilot acts at the end of each window; the
+    companion plans 0.15 s a step and ends the executing action's planning when the observation comes."""
+    proc = _fly(tmp_path, "--realtime", "10", "--budget", "0.15", "--particles", "500", "--max-steps", "12")
+    assert proc.returncode == 3, proc.stderr
+    outcome = json.loads((tmp_path / "f.json").read_text())
+    assert outcome["cause"] == "step_limit"
+    pilot = outcome["pilot"]
+    # The first step may start before the mission upload is done; every later one has its advice.
+    assert pilot["with_advice"] >= 11, pilot
+    assert pilot.get("delays", 0) == 0
