@@ -140,8 +140,13 @@ class Copilot:
                 msg = None
 
     def feed(self, msg) -> None:
-        """One telemetry message from the autopilot."""
-        self._on_message(msg)
+        """One telemetry message from the autopilot (a message that cannot be used is counted and named)."""
+        try:
+            self._on_message(msg)
+        except (ValueError, TypeError, OverflowError, AttributeError) as exc:
+            reason = f"{msg.get_type()} unusable ({type(exc).__name__})"
+            self.observer.state.rejected[reason] = self.observer.state.rejected.get(reason, 0) + 1
+            self._warn(reason)
 
     def maybe_step(self) -> bool:
         """Take the accepted uploads; decide when a new step's observation waits. True if it did."""

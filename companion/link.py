@@ -102,7 +102,7 @@ class CompanionLink:
         self.stats = {"heartbeats": 0, "posted": 0}
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self.error: BaseException | None = None
+        self.error: BaseException | None = None     # set only if the thread itself could not go on
 
     # -- lifecycle ----------------------------------------------------------------------------
     def start(self) -> None:
@@ -145,24 +145,30 @@ class CompanionLink:
                             **{k: (list(v) if isinstance(v, tuple) else v) for k, v in data.items()}})
 
     def _run(self) -> None:
-        try:
-            while not self._stop.is_set():
-                for msg in self.router.poll(0.05):
-                    self._handle(msg)
-                self.inbox.poll()
-                now = time.monotonic()
-                if self.latched:
-                    if now >= self._next_heartbeat:
-                        self._heartbeat()
-                        self._next_heartbeat = now + self.config.heartbeat_s
-                    if now >= self._next_interval_try:
-                        self._request_intervals()
-                        self._next_interval_try = now + self.config.command_retry_s
-                self._drain_outgoing()
-                if self.tlog is not None:
-                    self.tlog.maybe_flush()
-        except BaseException as exc:  # the link itself broke: the decision loop sees it and stops
-            self.error = exc
+        while not self._stop.is_set():
+            try:
+                self._iteration()
+            except Exception as exc:  # noqa: BLE001 - a bad packet or a port error must not silence the link
+                self.stats["errors"] = self.stats.get("errors", 0) + 1
+                if self.stats["errors"] <= 20:
+                    self._log("link_error", {"error": repr(exc)})
+                time.sleep(0.05)
+
+    def _iteration(self) -> None:
+        for msg in self.router.poll(0.05):
+            self._handle(msg)
+        self.inbox.poll()
+        now = time.monotonic()
+        if self.latched:
+            if now >= self._next_heartbeat:
+                self._heartbeat()
+                self._next_heartbeat = now + self.config.heartbeat_s
+            if now >= self._next_interval_try:
+                self._request_intervals()
+                self._next_interval_try = now + self.config.command_retry_s
+        self._drain_outgoing()
+        if self.tlog is not None:
+            self.tlog.maybe_flush()
 
     def _drain_outgoing(self) -> None:
         while True:
