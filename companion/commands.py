@@ -13,6 +13,7 @@ import argparse
 import json
 import math
 import os
+import secrets
 import signal
 import subprocess
 import sys
@@ -21,6 +22,7 @@ from pathlib import Path
 
 from planners.cli_types import positive_int
 from scenarios.errors import UserError
+from sm2p_dialect.signing import SIGNING_ENV, add_signing_argument, key_from_args, load_key
 
 def _positive_float(text: str) -> float:
     try:
@@ -79,7 +81,7 @@ def run_companion(args) -> int:
     name = args.name or f"companion-{world.scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     options = SessionOptions(endpoints=tuple(args.connect or ("udpin:0.0.0.0:14550",)), system=args.system,
                              copilot=_copilot_config(args, args.lockstep), out_dir=Path(args.out_dir), name=name,
-                             tlog=not args.no_tlog)
+                             tlog=not args.no_tlog, signing_key=key_from_args(args))
     session = CompanionSession(world, options)
     print(f"sm2p companion: {world.scenario.name}, component 191 on {', '.join(options.endpoints)}; "
           f"summary -> {session.summary_path}", file=sys.stderr, flush=True)
@@ -114,8 +116,12 @@ def run_fly(args) -> int:
     if realtime and not args.episodes:
         # The advice must reach the pilot inside the step's wall window (5/K s): plan at most half of it.
         args.budget = min(args.budget, 0.5 * 5.0 / args.realtime)
+    # --signing: a fresh key for this flight, handed to the SITL in its environment (not on its command
+    # line, where any user of the machine could read it).
+    key_text = secrets.token_hex(32) if args.signing else None
     options = SessionOptions(endpoints=("udpin:127.0.0.1:0",), copilot=_copilot_config(args, lockstep=not realtime),
-                             out_dir=out_dir, name=f"{name}-companion")
+                             out_dir=out_dir, name=f"{name}-companion",
+                             signing_key=load_key(key_text) if key_text else None)
     session = CompanionSession(world, options)
     port = session.link.bound_port
     budget = args.budget if not args.episodes else 1.0
@@ -136,7 +142,11 @@ def run_fly(args) -> int:
           file=sys.stderr, flush=True)
     # The SITL ignores the terminal's Ctrl-C (its own process group): we stop it, so that the
     # companion's summary and the SITL's partial outcome are both written.
-    proc = subprocess.Popen(cmd, start_new_session=True)
+    env = dict(os.environ)
+    env.pop(SIGNING_ENV, None)
+    if key_text:
+        env[SIGNING_ENV] = key_text
+    proc = subprocess.Popen(cmd, start_new_session=True, env=env)
     try:
         summary = session.run(until=lambda: proc.poll() is not None)
     finally:
@@ -158,6 +168,7 @@ def run_fly(args) -> int:
             "discounted_reward": (outcome.get("reward") or {}).get("discounted"),
             "landing_bonus_discounted": (outcome.get("reward") or {}).get("landing_bonus_discounted"),
             "picked_up": outcome.get("victims_picked_up"), "wall_time_s": outcome.get("wall_time_s"),
+            "signed": bool(key_text), "sitl_mavlink": outcome.get("mavlink"),
             "companion": _short(summary), "outcome_file": str(outcome_path),
             "tlogs": [str(out_dir / f"{name}.tlog"), str(session.tlog_path)]}
     print(json.dumps(line))
@@ -211,6 +222,9 @@ def register(subparsers, bench) -> None:
                    help="instead of lockstep, the SITL runs K times faster than real time and the pilot acts at the "
                         "end of each step's 5/K s window with whatever advice has arrived (the budget is capped at "
                         "half the window)")
+    p.add_argument("--signing", action="store_true",
+                   help="MAVLink 2 signing on both sides with a fresh random key (unsigned mission, fence, command "
+                        "and advice traffic refused)")
     p.add_argument("--no-map", action="store_true", help="do not draw the map picture")
     p.add_argument("--quiet", action="store_true", help="no SITL progress lines on stderr")
     _add_planning_args(p)
@@ -234,6 +248,7 @@ def register(subparsers, bench) -> None:
     c.add_argument("--out-dir", default="out", help="where the tlog and summary go (default ./out)")
     c.add_argument("--name", default=None, help="file name stem (default companion-SCENARIO-TIME)")
     c.add_argument("--no-tlog", action="store_true", help="do not write a tlog")
+    add_signing_argument(c)
     _add_planning_args(c)
     c.set_defaults(func=run_companion)
 

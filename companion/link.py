@@ -54,6 +54,7 @@ class LinkConfig:
     command_retries: int = 5
     timing: ProtocolTiming = ProtocolTiming()
     tlog: Path | None = None
+    signing_key: bytes | None = None        # MAVLink 2 signing (sm2p_dialect/signing.py)
 
 
 class Health:
@@ -76,7 +77,7 @@ class CompanionLink:
         mod = sm2p_dialect.mavlink()
         self.mod = mod
         self.tlog = TlogWriter(config.tlog) if config.tlog is not None else None
-        self.router = Router(mod, config.system or 0, COMPANION_COMPONENT, self.tlog)
+        self.router = Router(mod, config.system or 0, COMPANION_COMPONENT, self.tlog, signing_key=config.signing_key)
         self.endpoints = []
         try:
             for url in config.endpoints:

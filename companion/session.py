@@ -20,6 +20,7 @@ class SessionOptions:
     out_dir: Path = Path("out")
     name: str = "companion"
     tlog: bool = True
+    signing_key: bytes | None = None
 
 
 class CompanionSession:
@@ -29,7 +30,7 @@ class CompanionSession:
         self.tlog_path = out / f"{options.name}.tlog" if options.tlog else None
         self.summary_path = out / f"{options.name}.json"
         self.link = CompanionLink(world, LinkConfig(endpoints=tuple(options.endpoints), system=options.system,
-                                                    tlog=self.tlog_path))
+                                                    tlog=self.tlog_path, signing_key=options.signing_key))
         config = CopilotConfig(**{**options.copilot.__dict__, "summary_path": self.summary_path})
         self.copilot = Copilot(world, self.link, config)
         self._stop = threading.Event()

@@ -5,6 +5,7 @@ import math
 from pathlib import Path
 
 from scenarios.errors import UserError
+from sm2p_dialect.signing import add_signing_argument, key_from_args
 
 RATE_NAMES = ("HEARTBEAT", "SYS_STATUS", "SYSTEM_TIME", "GPS_RAW_INT", "ATTITUDE", "GLOBAL_POSITION_INT",
               "EXTENDED_SYS_STATE", "HOME_POSITION")
@@ -68,7 +69,8 @@ def cmd_sitl(args) -> int:
                       pilot=args.pilot,
                       pilot_config=PilotConfig(_prob("--pilot-deviation", args.pilot_deviation),
                                                _prob("--pilot-delay", args.pilot_delay)),
-                      rates_us=parse_rates(args.rate), max_steps=args.max_steps, echo=not args.quiet)
+                      rates_us=parse_rates(args.rate), max_steps=args.max_steps, echo=not args.quiet,
+                      signing_key=key_from_args(args))
     return execute(prepare(opts))
 
 
@@ -114,6 +116,7 @@ def register(subparsers, bench) -> None:
     p.add_argument("--run-name", default=None, help="file name stem (default sitl-SCENARIO-seedS-TIME)")
     p.add_argument("--no-tlog", action="store_true", help="do not write a tlog")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    add_signing_argument(p)
     p.set_defaults(func=cmd_sitl)
 
     m = subparsers.add_parser(
@@ -132,6 +135,7 @@ def register(subparsers, bench) -> None:
     m.add_argument("--idle-timeout", type=float, default=30.0, metavar="S",
                    help="exit when the autopilot has been silent this long (default 30)")
     m.add_argument("--quiet", action="store_true", help="no record lines on stderr")
+    add_signing_argument(m)
     m.set_defaults(func=cmd_mission_control)
 
     b = bench.add_parser("sitl", help="simulated steps per second of the SITL with its MAVLink traffic")

@@ -33,6 +33,7 @@ from pathlib import Path
 
 from sm2p_dialect.mission_protocol import FENCE, MISSION, RALLY, TYPE_NAMES, PlanUploader, ProtocolTiming
 from sm2p_dialect.plan_items import FenceShape, fence_items, rally_items, victim_items, write_qgc_wpl
+from sm2p_dialect.signing import check_incoming, protected_ids, sign_outgoing
 
 MAV_TYPE_GCS = 6
 MAV_AUTOPILOT_INVALID = 8
@@ -289,12 +290,16 @@ class PipeParticipant:
     SKIP = frozenset({1, 24, 30, 245, 242, 27702})  # SYS_STATUS, GPS_RAW_INT, ATTITUDE, EXT_SYS_STATE, HOME,
     #                                                 the pilot report
 
-    def __init__(self, world, mav_module, port, config: MissionControlConfig = MissionControlConfig(), echo=None):
+    def __init__(self, world, mav_module, port, config: MissionControlConfig = MissionControlConfig(), echo=None,
+                 signing_key: bytes | None = None):
         self.port = port
         self.mav = mav_module.MAVLink(self, srcSystem=config.system, srcComponent=config.component,
                                       use_native=False)
         self.parser = mav_module.MAVLink(None, use_native=False)
         self.parser.robust_parsing = True
+        if signing_key is not None:
+            sign_outgoing(self.mav, signing_key)
+            check_incoming(self.parser, signing_key, protected_ids(mav_module))
         self.control = MissionControl(world, self.mav, self.mav.send, config, echo=echo)
 
     def write(self, data: bytes) -> None:  # the file the MAVLink object writes to

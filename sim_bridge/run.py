@@ -46,6 +46,7 @@ class RunOptions:
     pilot_config: PilotConfig = PilotConfig()
     rates_us: dict = field(default_factory=dict)
     max_steps: int | None = None
+    signing_key: bytes | None = None       # MAVLink 2 signing of every link (sm2p_dialect/signing.py)
     progress_every_s: float = 5.0
     echo: bool = True
 
@@ -96,7 +97,7 @@ def prepare(opts: RunOptions, world=None) -> PreparedRun:
     tlog_path = out_dir / f"{name}.tlog" if opts.tlog else None
     tlog = TlogWriter(tlog_path) if tlog_path else None
     mod = sm2p_dialect.mavlink()
-    router = Router(mod, 1, 1, tlog)
+    router = Router(mod, 1, 1, tlog, signing_key=opts.signing_key)
     opened = []
     try:
         for url in opts.endpoints:
@@ -114,7 +115,8 @@ def prepare(opts: RunOptions, world=None) -> PreparedRun:
         sitl_end, mc_end = PipePort.pair("pipe:mission-control", "pipe:sitl")
         router.add(sitl_end)
         echo = (lambda line: print(line, file=sys.stderr, flush=True)) if opts.echo else None
-        participants.append(PipeParticipant(world, mod, mc_end, MissionControlConfig(), echo=echo))
+        participants.append(PipeParticipant(world, mod, mc_end, MissionControlConfig(), echo=echo,
+                                            signing_key=opts.signing_key))
     cfg = SitlConfig(speedup=opts.speedup, lockstep=opts.lockstep, lockstep_timeout_s=opts.lockstep_timeout_s,
                      wait_for_events=opts.mission_control != "none", rates_us=dict(opts.rates_us))
     advisor = ScriptedAdvisor(world) if opts.pilot == "scripted" else None

@@ -69,7 +69,7 @@ class Sitl:
         self.streams = Streams(config.rates_us)
         self.encoder = TelemetryEncoder(self.mav, int(time.time()) * 1_000_000, home_of(self.world), self.mod)
         self._report_packer = FastPacker(self.mod, self.mod.MAVLink_sm2p_pilot_report_message, router.system,
-                                         router.component)
+                                         router.component, signer=router.mav)
         self.advice: dict[int, int] = {}
         self.advice_messages = 0
         self.advice_rejected = 0

@@ -172,7 +172,7 @@ class TelemetryEncoder:
         if mav_module is not None:
             for mid in self.FAST:
                 self.packers[mid] = FastPacker(mav_module, mav_module.mavlink_map[mid], mav.srcSystem,
-                                               mav.srcComponent)
+                                               mav.srcComponent, signer=mav)
 
     def fields(self, msg_id: int, t_us: int, s: Snapshot) -> tuple:
         """The message's fields in its encode-function order."""

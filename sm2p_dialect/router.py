@@ -17,14 +17,20 @@ import select
 import time
 
 from sm2p_dialect.links import Port, TcpServer
+from sm2p_dialect.signing import check_incoming, is_signature_refusal, protected_ids, sign_outgoing
 
 _MAVLINK1_HEADER_AND_CRC = 6 + 2
 
 
 class Router:
-    def __init__(self, mav_module, system: int, component: int, tlog=None):
+    def __init__(self, mav_module, system: int, component: int, tlog=None, signing_key: bytes | None = None):
         self.mod = mav_module
         self.mav = mav_module.MAVLink(None, srcSystem=system, srcComponent=component, use_native=False)
+        # With a key: everything we send is signed; protected traffic received must be (signing.py).
+        self.signing_key = signing_key
+        self._protected = protected_ids(mav_module) if signing_key is not None else frozenset()
+        if signing_key is not None:
+            sign_outgoing(self.mav, signing_key)
         self.system = system
         self.component = component
         self.tlog = tlog
@@ -32,7 +38,8 @@ class Router:
         self.servers: list[TcpServer] = []
         self._parsers: dict[int, object] = {}
         self.routes: dict[tuple[int, int], set[int]] = {}
-        self.stats = {"rx_packets": 0, "rx_bad": 0, "tx_packets": 0, "forwarded": 0, "ports_dropped": 0}
+        self.stats = {"rx_packets": 0, "rx_bad": 0, "rx_signature_refused": 0, "tx_packets": 0, "forwarded": 0,
+                      "ports_dropped": 0}
 
     # -- ports ---------------------------------------------------------------------------------
     def add(self, endpoint) -> None:
@@ -44,6 +51,8 @@ class Router:
     def _add_port(self, port: Port) -> None:
         parser = self.mod.MAVLink(None, use_native=False)
         parser.robust_parsing = True
+        if self.signing_key is not None:
+            check_incoming(parser, self.signing_key, self._protected)
         self.ports.append(port)
         self._parsers[id(port)] = parser
 
@@ -168,7 +177,7 @@ class Router:
         pid = id(port)
         for msg in msgs:
             if msg.get_type() == "BAD_DATA":
-                self.stats["rx_bad"] += 1
+                self.stats["rx_signature_refused" if is_signature_refusal(msg) else "rx_bad"] += 1
                 continue
             src = (msg.get_srcSystem(), msg.get_srcComponent())
             if src == (self.system, self.component):

@@ -19,11 +19,12 @@ FAST_PLANNING = MissionOptions(budget_s=None, budget_episodes=24, belief=BeliefC
 
 
 @contextlib.contextmanager
-def running_companion(tmp_path, world, lockstep=True, mission_wait_s=3.0, system=None, planning=FAST_PLANNING):
+def running_companion(tmp_path, world, lockstep=True, mission_wait_s=3.0, system=None, planning=FAST_PLANNING,
+                      signing_key=None):
     """A companion session on udpin:127.0.0.1:<ephemeral>; yields (session, port). Always stopped."""
     options = SessionOptions(endpoints=("udpin:127.0.0.1:0",), system=system,
                              copilot=CopilotConfig(planning=planning, lockstep=lockstep, mission_wait_s=mission_wait_s),
-                             out_dir=tmp_path, name="companion")
+                             out_dir=tmp_path, name="companion", signing_key=signing_key)
     session = CompanionSession(world, options)
     port = session.link.bound_port
     result = {}

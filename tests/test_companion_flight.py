@@ -127,3 +127,25 @@ def test_real_time_every_step_advised_inside_its_window(tmp_path):
     # The first step may start before the mission upload is done; every later one has its advice.
     assert pilot["with_advice"] >= 11, pilot
     assert pilot.get("delays", 0) == 0
+
+
+def test_fly_signed_every_frame_and_advice_accepted(tmp_path):
+    proc = _fly(tmp_path, "--signing", "--episodes", "24", "--particles", "300", "--max-steps", "6")
+    assert proc.returncode == 3, proc.stderr
+    line = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert line["signed"] and line["steps"] == 6
+    assert line["sitl_mavlink"]["rx_signature_refused"] == 0
+    outcome = json.loads((tmp_path / "f.json").read_text())
+    assert outcome["pilot"]["with_advice"] == 6 and outcome["advice"]["rejected"] == 0
+    # Every frame either side sent carries a signature (incompat flag 1, 13 trailing bytes).
+    for path, source in ((tmp_path / "f.tlog", (1, 1)), (tmp_path / "f-companion.tlog", (1, 191))):
+        log = sm2p_dialect.connection(str(path))
+        seen = 0
+        while True:
+            m = log.recv_match()
+            if m is None:
+                break
+            if (m.get_srcSystem(), m.get_srcComponent()) == source and m.get_type() != "BAD_DATA":
+                assert m.get_msgbuf()[2] & 1, (path, m.get_type())
+                seen += 1
+        assert seen > 20

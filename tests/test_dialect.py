@@ -16,6 +16,7 @@ import sm2p_dialect
 from scenarios.helicopter import Action
 from sm2p_dialect import generate
 from sm2p_dialect.fastpack import FastPacker
+from sm2p_dialect.signing import sign_outgoing
 
 ALL_XML = Path(pymavlink.__file__).parent / "dialects" / "v20" / "all.xml"
 REPO = Path(__file__).resolve().parents[1]
@@ -149,6 +150,15 @@ def test_fast_packer_is_byte_exact(name, fields):
     mav.seq = 77
     expected = getattr(mav, f"{name.lower()}_encode")(*fields).pack(mav)
     assert FastPacker(mod, cls, 1, 1).pack(77, *fields) == expected
+    # Signed: the same key, link id and timestamp give pymavlink's signed frame, byte for byte.
+    signer = mod.MAVLink(None, srcSystem=1, srcComponent=1)
+    sign_outgoing(signer, b"k" * 32, link_id=3)
+    sign_outgoing(mav, b"k" * 32, link_id=3)
+    mav.signing.timestamp = signer.signing.timestamp = 123_456_789
+    mav.seq = 77
+    expected = getattr(mav, f"{name.lower()}_encode")(*fields).pack(mav)
+    got = FastPacker(mod, cls, 1, 1, signer=signer).pack(77, *fields)
+    assert got == expected and signer.signing.timestamp == mav.signing.timestamp
 
 
 def test_fast_packer_refuses_array_messages():
