@@ -149,3 +149,34 @@ def test_fly_signed_every_frame_and_advice_accepted(tmp_path):
                 assert m.get_msgbuf()[2] & 1, (path, m.get_type())
                 seen += 1
         assert seen > 20
+
+
+def test_the_companion_flies_through_mavproxy(tmp_path):
+    """MAVProxy as the router between the SITL (with its mission control) and the companion: the
+    uploads, the telemetry requests and the advice all pass through it."""
+    from test_sitl_tools import free_udp_port, tool
+
+    mavproxy = tool("mavproxy.py")
+    w = world("1")
+    master = free_udp_port()
+    with running_companion(tmp_path / "c", w) as (session, port):
+        proc = subprocess.Popen([sys.executable, str(mavproxy), f"--master=udpin:127.0.0.1:{master}",
+                                 f"--out=udpout:127.0.0.1:{port}", "--daemon", "--non-interactive",
+                                 "--default-modules=link", f"--state-basedir={tmp_path}", "--logfile",
+                                 str(tmp_path / "mavproxy.tlog")], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                cwd=tmp_path)
+        try:
+            with running_sitl(tmp_path / "s", endpoints=(f"udpout:127.0.0.1:{master}",), speedup=float("inf"),
+                              lockstep=True, lockstep_timeout_s=20.0, max_steps=8) as (run, _):
+                run_thread_wait(run, 120)
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(5)
+    s = session.copilot.summary()
+    assert s["victims"] == ["Victim #1"] and s["interval_results"]["33"] == 0
+    # Step 0 may have been emitted before MAVProxy was up; every later step had the companion's advice.
+    assert run.sitl.pilot.stats["with_advice"] >= 7, (run.sitl.pilot.stats, s)
