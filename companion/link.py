@@ -57,6 +57,11 @@ class LinkConfig:
     signing_key: bytes | None = None        # MAVLink 2 signing (sm2p_dialect/signing.py)
 
 
+def is_autopilot_heartbeat(msg) -> bool:
+    """A vehicle's autopilot, not a ground station, an onboard computer or another companion."""
+    return msg.type not in (MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER) and msg.autopilot != MAV_AUTOPILOT_INVALID
+
+
 class Health:
     """The decision loop's pulse, read by the link thread for the heartbeat."""
 
@@ -209,7 +214,7 @@ class CompanionLink:
 
     def _latch(self, msg) -> bool:
         """The first autopilot heartbeat fixes the vehicle's system id."""
-        if msg.type in (MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER) or msg.autopilot == MAV_AUTOPILOT_INVALID:
+        if not is_autopilot_heartbeat(msg):
             return False
         sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
         if self.config.system is not None and sysid != self.config.system:

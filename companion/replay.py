@@ -20,8 +20,7 @@ from pathlib import Path
 
 import sm2p_dialect
 from companion.copilot import Copilot, CopilotConfig
-from companion.link import COMPANION_COMPONENT, MAV_AUTOPILOT_INVALID, MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER, \
-    TELEMETRY, Health
+from companion.link import COMPANION_COMPONENT, TELEMETRY, Health, is_autopilot_heartbeat
 from companion.mission_inbox import MissionInbox
 from scenarios.errors import UserError
 
@@ -55,7 +54,7 @@ class ReplayLink:
         self.texts.append((severity, text[:50]))
 
     def latch(self, msg) -> bool:
-        if msg.type in (MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER) or msg.autopilot == MAV_AUTOPILOT_INVALID:
+        if not is_autopilot_heartbeat(msg):
             return False
         self.autopilot = (msg.get_srcSystem(), msg.get_srcComponent())
         self.router.mav.srcSystem = self.autopilot[0]

@@ -104,5 +104,21 @@ class FakeAutopilot:
         h = w.hospital
         assert self.upload(RALLY, rally_items([(h.lat, h.lon, h.elevation)])).result == 0
 
+    def ready(self) -> None:
+        """Heard the companion, gave it its mission (the world's step-0 victims and hospital)."""
+        self.wait("HEARTBEAT", where=lambda m: m.get_srcComponent() == 191)
+        self.upload_mission()
+
+    def fly_straight(self, steps: int, speed: float = 50.0) -> list:
+        """Observations of a straight flight from the world's start, one a step; the advice of each."""
+        s = self.world.start_state
+        n, e, alt, yaw = (float(x) for x in s[:4])
+        out = []
+        for k in range(steps):
+            d = speed * 5.0 * k
+            self.position(k, n + d * math.cos(yaw), e + d * math.sin(yaw), alt, yaw)
+            out.append(self.wait("SM2P_ADVICE", where=lambda m, k=k: m.step == k))
+        return out
+
     def close(self) -> None:
         self.conn.close()

@@ -154,7 +154,7 @@ def test_fly_signed_every_frame_and_advice_accepted(tmp_path):
 def test_the_companion_flies_through_mavproxy(tmp_path):
     """MAVProxy as the router between the SITL (with its mission control) and the companion: the
     uploads, the telemetry requests and the advice all pass through it."""
-    from test_sitl_tools import free_udp_port, tool
+    from test_sitl_tools import free_udp_port, stop_process, tool
 
     mavproxy = tool("mavproxy.py")
     w = world("1")
@@ -170,12 +170,7 @@ def test_the_companion_flies_through_mavproxy(tmp_path):
                               lockstep=True, lockstep_timeout_s=20.0, max_steps=8) as (run, _):
                 run_thread_wait(run, 120)
         finally:
-            proc.terminate()
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5)
+            stop_process(proc)
     s = session.copilot.summary()
     assert s["victims"] == ["Victim #1"] and s["interval_results"]["33"] == 0
     # Step 0 may have been emitted before MAVProxy was up; every later step had the companion's advice.

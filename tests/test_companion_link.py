@@ -48,13 +48,8 @@ def test_advice_every_step_after_the_mission_upload(tmp_path, w1):
     with running_companion(tmp_path, w1) as (session, port):
         ap = FakeAutopilot(port, w1)
         try:
-            ap.wait("HEARTBEAT", where=lambda m: m.get_srcComponent() == 191)
-            ap.upload_mission()
-            advice = []
-            for k in range(3):
-                ap.position(k, n + 250.0 * k * math.cos(yaw), e + 250.0 * k * math.sin(yaw), alt, yaw)
-                a = ap.wait("SM2P_ADVICE", where=lambda m, k=k: m.step == k)
-                advice.append(a)
+            ap.ready()
+            advice = ap.fly_straight(3)
             texts = [m.text for m in ap.received if m.get_type() == "STATUSTEXT"]
         finally:
             ap.close()
@@ -76,8 +71,7 @@ def test_a_victim_at_sea_is_refused_and_the_old_plan_kept(tmp_path, w1):
     with running_companion(tmp_path, w1) as (session, port):
         ap = FakeAutopilot(port, w1)
         try:
-            ap.wait("HEARTBEAT", where=lambda m: m.get_srcComponent() == 191)
-            ap.upload_mission()
+            ap.ready()
             v = w1.victims[0]
             sea = (42.70, 9.50)                                   # the sea east of Bastia, inside the map
             up = ap.upload(MISSION, victim_items([(v.lat, v.lon, v.elevation), (sea[0], sea[1], 0.0)]))
@@ -97,8 +91,7 @@ def test_bad_telemetry_is_rejected_and_named(tmp_path, w1):
     with running_companion(tmp_path, w1) as (session, port):
         ap = FakeAutopilot(port, w1)
         try:
-            ap.wait("HEARTBEAT", where=lambda m: m.get_srcComponent() == 191)
-            ap.upload_mission()
+            ap.ready()
             ap.position(0, n, e, alt, yaw, hdg_cdeg=65535)          # heading unknown
             ap.mav.global_position_int_send(5000, 10 * 10**7, 10 * 10**7, 500_000, 0, 0, 0, 0, 0)  # off the map
             warn = ap.wait("STATUSTEXT", where=lambda m: "outside the mission map" in m.text)
@@ -115,7 +108,6 @@ def test_bad_telemetry_is_rejected_and_named(tmp_path, w1):
 def test_a_planner_fault_keeps_the_heartbeat_and_advises_from_the_last_plan(tmp_path, w1, monkeypatch):
     from planners.heli.agent import MissionAgent
 
-    n, e, alt, yaw = _start(w1)
     real = MissionAgent.decide
     calls = {"n": 0}
 
@@ -129,12 +121,8 @@ def test_a_planner_fault_keeps_the_heartbeat_and_advises_from_the_last_plan(tmp_
     with running_companion(tmp_path, w1) as (session, port):
         ap = FakeAutopilot(port, w1)
         try:
-            ap.wait("HEARTBEAT", where=lambda m: m.get_srcComponent() == 191)
-            ap.upload_mission()
-            got = []
-            for k in range(3):
-                ap.position(k, n + 250.0 * k * math.cos(yaw), e + 250.0 * k * math.sin(yaw), alt, yaw)
-                got.append(ap.wait("SM2P_ADVICE", where=lambda m, k=k: m.step == k))
+            ap.ready()
+            got = ap.fly_straight(3)
             ap.pump(1.2)
         finally:
             ap.close()
@@ -153,8 +141,7 @@ def test_missed_observations_step_the_belief_over_the_gap(tmp_path, w1):
     with running_companion(tmp_path, w1) as (session, port):
         ap = FakeAutopilot(port, w1)
         try:
-            ap.wait("HEARTBEAT", where=lambda m: m.get_srcComponent() == 191)
-            ap.upload_mission()
+            ap.ready()
             ap.position(0, n, e, alt, yaw)
             ap.wait("SM2P_ADVICE", where=lambda m: m.step == 0)
             ap.position(3, n, e, alt, yaw)                           # steps 1 and 2 never arrived

@@ -34,6 +34,16 @@ def tool(name: str) -> Path:
     return path
 
 
+def stop_process(proc) -> None:
+    """terminate, then kill if it does not go within 10 s."""
+    proc.terminate()
+    try:
+        proc.wait(10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(5)
+
+
 def free_udp_port() -> int:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind(("127.0.0.1", 0))
@@ -145,12 +155,7 @@ def test_mavproxy_routes_between_sitl_and_companion(tmp_path):
                     reports.append(m)
             timeouts = run.sitl.lockstep_timeouts
     finally:
-        proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
+        stop_process(proc)
         companion.close()
     assert len(reports) >= 4, proc.stdout.read()[-2000:] if proc.stdout else ""
     assert all(r.flags & 1 and r.applied_action == 2 for r in reports[1:])
