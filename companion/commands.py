@@ -177,6 +177,12 @@ def run_fly(args) -> int:
     return code if code in (0, 3, 130, 143) else 1
 
 
+def run_bench(args) -> int:
+    from companion.bench import main_bench
+
+    return main_bench(args)
+
+
 # ----- sm2p replay ------------------------------------------------------------------------------
 def run_replay(args) -> int:
     from companion.replay import replay
@@ -264,3 +270,11 @@ def register(subparsers, bench) -> None:
     r.add_argument("--out", metavar="FILE.jsonl", help="one JSON line per step's advice")
     _add_planning_args(r)
     r.set_defaults(func=run_replay)
+
+    b = bench.add_parser("companion", help="observation-to-advice latency of the companion flying in real time")
+    b.add_argument("--scenario", default="1")
+    b.add_argument("--speedup", type=_positive_float, default=5.0,
+                   help="the SITL's pace, simulated seconds per wall second (default 5: a 1 s step window)")
+    b.add_argument("--budget", type=_positive_float, default=0.4, help="planning seconds per step (default 0.4)")
+    b.add_argument("--steps", type=positive_int, default=40, help="steps to fly (default 40)")
+    b.set_defaults(func=run_bench)

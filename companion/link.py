@@ -16,6 +16,7 @@ and the mission protocol; the decision loop never touches a socket. It
 from __future__ import annotations
 
 import queue
+import socket
 import threading
 import time
 from dataclasses import dataclass, field
@@ -23,7 +24,7 @@ from pathlib import Path
 
 import sm2p_dialect
 from companion.mission_inbox import MissionInbox
-from sm2p_dialect.links import open_endpoint
+from sm2p_dialect.links import Port, open_endpoint
 from sm2p_dialect.mission_protocol import ProtocolTiming
 from sm2p_dialect.router import Router
 from sm2p_dialect.tlog import TlogWriter
@@ -62,6 +63,43 @@ def is_autopilot_heartbeat(msg) -> bool:
     return msg.type not in (MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER) and msg.autopilot != MAV_AUTOPILOT_INVALID
 
 
+class WakePort(Port):
+    """A port that carries no MAVLink: poking it wakes the link thread's select at once, so advice the
+    decision loop posts leaves now instead of at the end of the current 50 ms wait."""
+
+    name = "wake"
+
+    def __init__(self) -> None:
+        self._rx, self._tx = socket.socketpair()
+        self._rx.setblocking(False)
+        self._tx.setblocking(False)
+
+    def fileno(self) -> int:
+        return self._rx.fileno()
+
+    def poke(self) -> None:
+        try:
+            self._tx.send(b"\0")
+        except (BlockingIOError, OSError):
+            pass  # already poked (the buffer is full) or closing: either way the thread wakes
+
+    def recv_chunks(self) -> list[bytes]:
+        try:
+            while self._rx.recv(4096):
+                pass
+        except (BlockingIOError, OSError):
+            pass
+        return []
+
+    def send(self, data: bytes) -> None:
+        return None
+
+    def close(self) -> None:
+        self.closed = True
+        self._rx.close()
+        self._tx.close()
+
+
 class Health:
     """The decision loop's pulse, read by the link thread for the heartbeat."""
 
@@ -92,6 +130,8 @@ class CompanionLink:
         except Exception:
             self.router.close()
             raise
+        self._wake = WakePort()
+        self.router.add(self._wake)
         self.inbox = MissionInbox(self.router.mav, self.router.send, world, config.timing, log=self._log)
         self.health = Health()
         self.incoming: queue.SimpleQueue = queue.SimpleQueue()
@@ -139,8 +179,9 @@ class CompanionLink:
 
     # -- what the decision loop calls -----------------------------------------------------------
     def post(self, msg) -> None:
-        """Send a message soon (from any thread)."""
+        """Send a message now (from any thread): queued, and the link thread woken."""
         self._outgoing.put(msg)
+        self._wake.poke()
 
     def statustext(self, severity: int, text: str) -> None:
         self.post(self.router.mav.statustext_encode(severity, text[:50].encode("ascii", "replace")))

@@ -175,3 +175,14 @@ def test_the_companion_flies_through_mavproxy(tmp_path):
     assert s["victims"] == ["Victim #1"] and s["interval_results"]["33"] == 0
     # Step 0 may have been emitted before MAVProxy was up; every later step had the companion's advice.
     assert run.sitl.pilot.stats["with_advice"] >= 7, (run.sitl.pilot.stats, s)
+
+
+def test_bench_companion_prints_one_json_line():
+    proc = subprocess.run([sys.executable, "-m", "companion.cli", "bench", "companion", "--steps", "6", "--speedup",
+                           "10", "--budget", "0.15"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.strip().splitlines()
+    assert len(lines) == 1
+    row = json.loads(lines[0])
+    assert row["bench"] == "companion" and row["steps"] == 6 and row["advised_steps"] >= 5
+    assert 0 < row["advice_latency_ms_median"] <= row["advice_latency_ms_max"]
