@@ -35,6 +35,9 @@ MAV_TYPE_ONBOARD_CONTROLLER = 18
 MAV_AUTOPILOT_INVALID = 8
 MAV_STATE_BOOT, MAV_STATE_ACTIVE, MAV_STATE_CRITICAL = 1, 4, 5
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_CMD_REQUEST_MESSAGE = 512
+MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_UNSUPPORTED = 0, 2, 3
+MSG_ID_HEARTBEAT = 0
 SEVERITY_WARNING, SEVERITY_NOTICE, SEVERITY_INFO = 4, 5, 6
 
 # What the belief needs (GLOBAL_POSITION_INT: the observation), and what helps it (the landed state
@@ -145,7 +148,8 @@ class CompanionLink:
         self._next_interval_try = 0.0
         self._next_heartbeat = 0.0
         self.events: list[dict] = []
-        self.stats = {"heartbeats": 0, "posted": 0}
+        self.stats = {"heartbeats": 0, "posted": 0, "commands": 0}
+        self.last_advice = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None     # set only if the thread itself could not go on
@@ -180,6 +184,8 @@ class CompanionLink:
     # -- what the decision loop calls -----------------------------------------------------------
     def post(self, msg) -> None:
         """Send a message now (from any thread): queued, and the link thread woken."""
+        if msg.get_type() == "SM2P_ADVICE":
+            self.last_advice = msg
         self._outgoing.put(msg)
         self._wake.poke()
 
@@ -226,6 +232,28 @@ class CompanionLink:
             if self.latched:
                 self.router.send(msg)
                 self.stats["posted"] += 1
+
+    def _on_command(self, msg) -> None:
+        """Commands addressed to the companion get their COMMAND_ACK (the command protocol): it sends
+        its last advice or its heartbeat on MAV_CMD_REQUEST_MESSAGE; anything else is unsupported."""
+        self.stats["commands"] += 1
+        cmd = int(msg.command)
+        result = MAV_RESULT_UNSUPPORTED
+        reply = None
+        if cmd == MAV_CMD_REQUEST_MESSAGE:
+            wanted = int(msg.param1)
+            if wanted == self.mod.MAVLINK_MSG_ID_SM2P_ADVICE and self.last_advice is not None:
+                result, reply = MAV_RESULT_ACCEPTED, self.last_advice
+            elif wanted == MSG_ID_HEARTBEAT:
+                result, reply = MAV_RESULT_ACCEPTED, "heartbeat"
+            else:
+                result = MAV_RESULT_DENIED
+        self.router.send(self.router.mav.command_ack_encode(cmd, result, 0, 0, msg.get_srcSystem(),
+                                                            msg.get_srcComponent()))
+        if reply == "heartbeat":
+            self._heartbeat()
+        elif reply is not None:
+            self.router.send(reply)
 
     def _heartbeat(self) -> None:
         h = self.health
@@ -277,6 +305,10 @@ class CompanionLink:
                 self.interval_results[self._command_mid] = int(msg.result)
                 self._command_mid = None
                 self._next_interval_try = 0.0     # the next request right away
+            return
+        if kind in ("COMMAND_LONG", "COMMAND_INT") and msg.target_system == self.autopilot[0] \
+                and msg.target_component == COMPANION_COMPONENT:
+            self._on_command(msg)
             return
         if kind == "SM2P_CLOUD_CEILING":
             self.inbox.on_ceiling(msg)

@@ -151,3 +151,20 @@ def test_missed_observations_step_the_belief_over_the_gap(tmp_path, w1):
     assert session.copilot.stats.gaps == 1
     assert not a.flags & 2 and session.copilot.stats.faults == 0     # re-planned, not a fallback
     assert math.isfinite(a.expected_value)
+
+
+def test_commands_to_the_companion_are_acknowledged(tmp_path, w1):
+    with running_companion(tmp_path, w1) as (session, port):
+        ap = FakeAutopilot(port, w1)
+        try:
+            ap.ready()
+            first = ap.fly_straight(1)[0]
+            ap.mav.command_long_send(7, 191, 512, 0, 27700, 0, 0, 0, 0, 0, 0)     # REQUEST_MESSAGE the advice
+            ack = ap.wait("COMMAND_ACK", where=lambda m: m.command == 512)
+            again = ap.wait("SM2P_ADVICE")
+            ap.mav.command_long_send(7, 191, 400, 0, 1, 0, 0, 0, 0, 0, 0)         # ARM: not a companion's job
+            unsupported = ap.wait("COMMAND_ACK", where=lambda m: m.command == 400)
+        finally:
+            ap.close()
+    assert ack.result == 0 and again.step == first.step and again.suggested_action == first.suggested_action
+    assert unsupported.result == 3
