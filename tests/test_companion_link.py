@@ -160,11 +160,11 @@ def test_commands_to_the_companion_are_acknowledged(tmp_path, w1):
             ap.ready()
             first = ap.fly_straight(1)[0]
             ap.mav.command_long_send(7, 191, 512, 0, 27700, 0, 0, 0, 0, 0, 0)     # REQUEST_MESSAGE the advice
-            ack = ap.wait("COMMAND_ACK", where=lambda m: m.command == 512)
-            again = ap.wait("SM2P_ADVICE")
             ap.mav.command_long_send(7, 191, 400, 0, 1, 0, 0, 0, 0, 0, 0)         # ARM: not a companion's job
-            unsupported = ap.wait("COMMAND_ACK", where=lambda m: m.command == 400)
+            ap.pump(1.0)
         finally:
             ap.close()
-    assert ack.result == 0 and again.step == first.step and again.suggested_action == first.suggested_action
-    assert unsupported.result == 3
+    acks = {m.command: m.result for m in ap.received if m.get_type() == "COMMAND_ACK"}
+    assert acks.get(512) == 0 and acks.get(400) == 3
+    copies = [m for m in ap.received if m.get_type() == "SM2P_ADVICE" and m.step == first.step]
+    assert len(copies) == 2 and copies[1].suggested_action == first.suggested_action
