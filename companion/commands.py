@@ -45,13 +45,21 @@ def _check_common(args) -> None:
         raise UserError(f"--out-dir {out}: not writable")
 
 
-def _copilot_config(args, lockstep: bool):
+def _copilot_config(args, lockstep: bool, world=None):
     from companion.copilot import CopilotConfig
     from planners.belief import BeliefConfig
     from planners.heli.mission import MissionOptions
 
+    roadmap = None
+    if args.roadmap is not None:
+        from planners.heli.roadmap_guide import load_roadmap
+
+        if not Path(args.roadmap).is_file():
+            raise UserError(f"--roadmap {args.roadmap}: file not found")
+        roadmap = load_roadmap(world, args.roadmap)
     planning = MissionOptions(budget_s=None if args.episodes else args.budget, budget_episodes=args.episodes,
-                              belief=BeliefConfig(num_particles=args.particles), region_mode=args.region)
+                              belief=BeliefConfig(num_particles=args.particles), region_mode=args.region,
+                              guide_kind="roadmap" if roadmap is not None else "straight", roadmap=roadmap)
     return CopilotConfig(planning=planning, lockstep=lockstep, mission_wait_s=args.mission_wait, seed=args.seed or 0)
 
 
@@ -63,6 +71,9 @@ def _add_planning_args(p) -> None:
     p.add_argument("--particles", type=positive_int, default=2000, metavar="N", help="SIR particles (default 2000)")
     p.add_argument("--region", choices=("mass", "mean"), default="mass",
                    help="mission region of the belief: most particle mass (default) or the mean state (paper)")
+    p.add_argument("--roadmap", metavar="FILE.npz", default=None,
+                   help="guide the rollouts by the mission SSP over this roadmap (`sm2p roadmap build` for the same "
+                        "scenario and terrain); default: straight legs between the waypoints")
     p.add_argument("--mission-wait", type=_positive_float, default=10.0, metavar="S",
                    help="the first advice waits this long for the uploaded victims and hospital (default 10)")
 
@@ -80,7 +91,7 @@ def run_companion(args) -> int:
     world = load_world(args.scenario, terrain=args.terrain)
     name = args.name or f"companion-{world.scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     options = SessionOptions(endpoints=tuple(args.connect or ("udpin:0.0.0.0:14550",)), system=args.system,
-                             copilot=_copilot_config(args, args.lockstep), out_dir=Path(args.out_dir), name=name,
+                             copilot=_copilot_config(args, args.lockstep, world), out_dir=Path(args.out_dir), name=name,
                              tlog=not args.no_tlog, signing_key=key_from_args(args))
     session = CompanionSession(world, options)
     print(f"sm2p companion: {world.scenario.name}, component 191 on {', '.join(options.endpoints)}; "
@@ -119,7 +130,8 @@ def run_fly(args) -> int:
     # --signing: a fresh key for this flight, handed to the SITL in its environment (not on its command
     # line, where any user of the machine could read it).
     key_text = secrets.token_hex(32) if args.signing else None
-    options = SessionOptions(endpoints=("udpin:127.0.0.1:0",), copilot=_copilot_config(args, lockstep=not realtime),
+    copilot = _copilot_config(args, lockstep=not realtime, world=world)
+    options = SessionOptions(endpoints=("udpin:127.0.0.1:0",), copilot=copilot,
                              out_dir=out_dir, name=f"{name}-companion",
                              signing_key=load_key(key_text) if key_text else None)
     session = CompanionSession(world, options)
@@ -195,7 +207,7 @@ def run_replay(args) -> int:
     if out is not None and not out.parent.is_dir():
         raise UserError(f"--out {out}: directory {out.parent} does not exist")
     world = load_world(args.scenario, terrain=args.terrain)
-    result = replay(path, world, _copilot_config(args, lockstep=True))
+    result = replay(path, world, _copilot_config(args, lockstep=True, world=world))
     if out is not None:
         with out.open("w", encoding="utf-8") as fh:
             for rec in result.steps:

@@ -186,3 +186,19 @@ def test_bench_companion_prints_one_json_line():
     row = json.loads(lines[0])
     assert row["bench"] == "companion" and row["steps"] == 6 and row["advised_steps"] >= 5
     assert 0 < row["advice_latency_ms_median"] <= row["advice_latency_ms_max"]
+
+
+def test_the_companion_with_the_mission_ssp_over_a_roadmap(tmp_path):
+    """--roadmap: the rollouts follow the SSP's policy over the roadmap (a hand-made one here)."""
+    from test_heli_guides import hand_made_roadmap
+
+    w = world("1")
+    planning = replace(FAST_PLANNING, guide_kind="roadmap", roadmap=hand_made_roadmap(w), budget_episodes=64)
+    with running_companion(tmp_path / "c", w, planning=planning) as (session, port):
+        with running_sitl(tmp_path / "s", endpoints=(f"udpout:127.0.0.1:{port}",), speedup=float("inf"),
+                          lockstep=True, lockstep_timeout_s=20.0, max_steps=10) as (run, _):
+            run_thread_wait(run, 120)
+        guide = session.copilot.agent.guide
+    s = session.copilot.summary()
+    assert type(guide).__name__ == "RoadmapGuide"
+    assert run.sitl.pilot.stats["with_advice"] == 10 and s["faults"] == 0, s

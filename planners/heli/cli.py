@@ -80,16 +80,9 @@ def run_plan(args: argparse.Namespace) -> int:
     world = load_world(args.scenario, terrain=args.terrain)
     roadmap = None
     if args.guide == "roadmap":
-        from planners.roadmap.roadmap import Roadmap
-        from planners.roadmap.space import FreeSpace
+        from planners.heli.roadmap_guide import load_roadmap
 
-        try:
-            peek = Roadmap.load(args.roadmap)
-            c = peek.config
-            space = FreeSpace.for_world(world, c.ceiling_m, c.clearance_m, c.motion_step_m)
-            roadmap = Roadmap.load(args.roadmap, expect=space.fingerprint())
-        except UserError as exc:
-            raise UserError(f"--roadmap {exc}") from None
+        roadmap = load_roadmap(world, args.roadmap)
     options = MissionOptions(budget_s=None if args.episodes else args.budget, budget_episodes=args.episodes,
                              max_steps=args.max_steps, guide_kind=args.guide, roadmap=roadmap,
                              region_mode=args.region, controller_only=args.controller_only,

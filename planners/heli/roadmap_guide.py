@@ -148,3 +148,19 @@ class RoadmapGuide:
 
     def on_ceiling(self, ceiling_m: float, particles: np.ndarray) -> None:
         self.planner.report_ceiling(ceiling_m, self.mission_state(particles), self.budget_s)
+
+
+def load_roadmap(world, path, flag: str = "--roadmap"):
+    """A saved roadmap (`sm2p roadmap build`), checked to be of this world's free space; UserError
+    naming `flag` when the file is not one, or was built for another world."""
+    from planners.roadmap.roadmap import Roadmap
+    from planners.roadmap.space import FreeSpace
+    from scenarios.errors import UserError
+
+    try:
+        peek = Roadmap.load(path)
+        c = peek.config
+        space = FreeSpace.for_world(world, c.ceiling_m, c.clearance_m, c.motion_step_m)
+        return Roadmap.load(path, expect=space.fingerprint())
+    except UserError as exc:
+        raise UserError(f"{flag} {exc}") from None
