@@ -13,9 +13,12 @@ the autopilot's time_boot_ms (step = time_boot_ms // 5000):
   is uploaded again with it;
 - a "block_current_leg" no-fly zone (scenario 2, t = 15): a circle of the event's radius centred on
   the aircraft's track as the step's GLOBAL_POSITION_INT shows it: from the reported position, along
-  the ground-velocity direction (the heading when slower than 2 m/s), at a distance of radius + lead,
-  lead = max(300 m, 3 steps of flight at the reported ground speed) -- so the aircraft is outside it
-  when it appears and meets it within a few steps if it keeps its course;
+  the ground-velocity direction (the heading when slower than 10 m/s), at a distance of radius + lead,
+  lead = max(1,200 m, 4 steps of flight at the reported ground speed) -- so the aircraft is outside it
+  when it appears, meets it within a few steps if it keeps its course, and can still turn away: at
+  60 m/s and 4 deg/s its turn radius is 860 m, and missing a 600 m circle dead ahead needs its centre
+  sqrt(600^2 + 2 * 600 * 860) = 1,180 m away, plus the step the companion may take to hear of it
+  (a lead of 300 m, as before, made the zone a trap: 2 of 3 SITL flights entered it);
 - the cloud ceiling: SM2P_CLOUD_CEILING, broadcast, at start, at every change of weather.reports and
   repeated every 12 steps.
 Every MISSION_ACK, upload start and failure is logged (`log` records, also returned in the SITL's
@@ -51,8 +54,8 @@ class MissionControlConfig:
     timing: ProtocolTiming = ProtocolTiming()
     heartbeat_s: float = 1.0              # wall clock: a ground station lives in real time
     ceiling_repeat_steps: int = 12
-    lead_steps: float = 3.0
-    min_lead_m: float = 300.0
+    lead_steps: float = 4.0
+    min_lead_m: float = 1200.0
 
 
 @dataclass

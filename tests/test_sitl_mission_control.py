@@ -106,13 +106,13 @@ def test_scenario2_fence_blocks_the_current_leg_in_lockstep(tmp_path):
     (shape,) = decode_fence(comp.plan(mp.FENCE))
     assert shape.kind == "circle" and shape.exclusion and shape.radius_m == 600.0
     # Placed from the step-15 position sample: ahead along the track (the heading when the reported
-    # ground speed is below 10 m/s, as when hovering), 600 m radius + 300 m lead from that position.
+    # ground speed is below 10 m/s, as when hovering), 600 m radius + 1,200 m lead from that position.
     pos = comp.positions[15]
     speed = math.hypot(pos.vx, pos.vy) / 100.0
     direction = math.degrees(math.atan2(pos.vy, pos.vx)) % 360 if speed > 10 else pos.hdg / 100.0
     n0, e0 = (float(x) for x in w.frame.to_local(pos.lat * 1e-7, pos.lon * 1e-7))
     nc, ec = (float(x) for x in w.frame.to_local(*shape.points[0]))
-    assert math.hypot(nc - n0, ec - e0) == pytest.approx(900.0, abs=0.5)
+    assert math.hypot(nc - n0, ec - e0) == pytest.approx(1800.0, abs=0.5)
     bearing = math.degrees(math.atan2(ec - e0, nc - n0)) % 360
     assert abs((bearing - direction + 180) % 360 - 180) < 0.05
     # The same zone is the SITL's truth from step 15 on (lockstep waited for the upload).
