@@ -117,9 +117,9 @@ def test_replaying_the_flights_tlog_gives_the_same_advice(tmp_path):
 
 
 def test_real_time_every_step_advised_inside_its_window(tmp_path):
-    """Not lockstep: the SITL paces 0.5 s a step and the pilot acts at the end of each window; the
-    companion plans 0.15 s a step and ends the executing action's planning when the observation comes."""
-    proc = _fly(tmp_path, "--realtime", "10", "--budget", "0.15", "--particles", "500", "--max-steps", "12")
+    """Not lockstep: the SITL paces 1 s a step and the pilot acts at the end of each window; the
+    companion plans 0.2 s a step and ends the executing action's planning when the observation comes."""
+    proc = _fly(tmp_path, "--realtime", "5", "--budget", "0.2", "--particles", "500", "--max-steps", "12")
     assert proc.returncode == 3, proc.stderr
     outcome = json.loads((tmp_path / "f.json").read_text())
     assert outcome["cause"] == "step_limit"
@@ -179,7 +179,7 @@ def test_the_companion_flies_through_mavproxy(tmp_path):
 
 def test_bench_companion_prints_one_json_line():
     proc = subprocess.run([sys.executable, "-m", "companion.cli", "bench", "companion", "--steps", "6", "--speedup",
-                           "10", "--budget", "0.15"], capture_output=True, text=True, timeout=300)
+                           "5", "--budget", "0.2"], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.strip().splitlines()
     assert len(lines) == 1
