@@ -361,12 +361,15 @@ class Copilot:
 
     # ----- deciding -------------------------------------------------------------------------------
     def _decide(self, obs: Observation, zones: list, changed: bool) -> Advice:
+        # On the ground: after a pick-up, or whenever the autopilot says so (a take-off the pilot did
+        # not fly); the autopilot's landed state, when it reports one, has the last word.
+        reported = self.observer.on_ground_at(obs.step)
+        if reported is not None:
+            self.on_ground = reported
         if self.on_ground:
-            landed = self.observer.on_ground_at(obs.step)
-            if landed is False:
-                self.on_ground = False
-        if self.on_ground:
-            # Sitting on the zone after a pick-up: the only way on is the vertical take-off.
+            # Sitting on the zone after a pick-up: the only way on is the vertical take-off, and the
+            # belief is where the aircraft sits, at rest.
+            self._reset_belief_at(obs, speed=0.0)
             mission = self.agent.guide.mission_action(self.belief.particles)
             advice = self._advice(obs, Action.CLIMB, mission, flags=FLAG_GOAL_CONDITIONS * self.status.goal_conditions)
             self.belief.propagate(int(Action.CLIMB))
