@@ -168,3 +168,37 @@ def test_commands_to_the_companion_are_acknowledged(tmp_path, w1):
     assert acks.get(512) == 0 and acks.get(400) == 3
     copies = [m for m in ap.received if m.get_type() == "SM2P_ADVICE" and m.step == first.step]
     assert len(copies) == 2 and copies[1].suggested_action == first.suggested_action
+
+
+def test_a_pick_up_then_the_take_off(tmp_path, w1):
+    """Hovering low and slow over Victim #1's landing zone: LAND; the autopilot then reports the aircraft
+    on the ground, so the victim is on board and the advice is CLIMB (the take-off) until it is airborne."""
+    z = w1.landing_zones.zone_for(w1.victims[0].north, w1.victims[0].east)
+    tn, te = z.touchdown_ne
+    ground = float(w1.terrain.surface(tn, te))
+    with running_companion(tmp_path, w1) as (session, port):
+        ap = FakeAutopilot(port, w1)
+        try:
+            ap.ready()
+            ap.position(0, tn, te, ground + 20.0, 0.0)
+            ap.mav.extended_sys_state_send(0, 2)                     # in the air
+            land = ap.wait("SM2P_ADVICE", where=lambda m: m.step == 0)
+            ap.position(1, tn, te, ground, 0.0)
+            ap.mav.extended_sys_state_send(0, 1)                     # on the ground
+            climb = ap.wait("SM2P_ADVICE", where=lambda m: m.step == 1)
+            ap.position(2, tn, te, ground, 0.0)
+            ap.mav.extended_sys_state_send(0, 1)                     # the pilot did not take off: again
+            again = ap.wait("SM2P_ADVICE", where=lambda m: m.step == 2)
+            ap.position(3, tn, te, ground + 30.0, 0.0)
+            ap.mav.extended_sys_state_send(0, 2)                     # airborne
+            after = ap.wait("SM2P_ADVICE", where=lambda m: m.step == 3)
+            ap.pump(0.3)
+        finally:
+            ap.close()
+    assert land.suggested_action == int(Action.LAND) and land.mission_action == 2 and land.flags & 1
+    assert climb.suggested_action == int(Action.CLIMB) and climb.flags & 8          # goal conditions met
+    assert again.suggested_action == int(Action.CLIMB)
+    assert after.suggested_action != int(Action.LAND) and not after.flags & 2
+    assert session.copilot.stats.pickups == [{"step": 0, "victim": "Victim #1"}]
+    texts = [m.text for m in ap.received if m.get_type() == "STATUSTEXT"]
+    assert any("Pick-up: Victim #1 on board" in t for t in texts)
