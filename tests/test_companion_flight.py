@@ -202,3 +202,30 @@ def test_the_companion_with_the_mission_ssp_over_a_roadmap(tmp_path):
     s = session.copilot.summary()
     assert type(guide).__name__ == "RoadmapGuide"
     assert run.sitl.pilot.stats["with_advice"] == 10 and s["faults"] == 0, s
+
+
+def test_fly_interrupted_keeps_what_it_flew(tmp_path):
+    import signal
+    import time
+
+    cmd = [sys.executable, "-m", "companion.cli", "fly", "--out-dir", str(tmp_path), "--run-name", "f", "--no-map",
+           "--quiet", "--episodes", "24", "--particles", "300"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        summary = tmp_path / "f-companion.json"
+        while time.monotonic() < deadline:       # flying: the companion has advised a few steps
+            if summary.exists() and json.loads(summary.read_text() or "{}").get("advice_sent", 0) >= 3:
+                break
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    outcome = json.loads((tmp_path / "f.json").read_text())
+    assert outcome["outcome"] == "interrupted" and outcome["steps"] >= 3
+    assert json.loads(summary.read_text())["advice_sent"] >= 3
+    assert (tmp_path / "f.tlog").stat().st_size > 0 and (tmp_path / "f-companion.tlog").stat().st_size > 0
+    assert json.loads(out.strip().splitlines()[-1])["outcome"] == "interrupted"
