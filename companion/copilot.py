@@ -62,6 +62,7 @@ class CopilotStats:
     faults: int = 0
     replans: int = 0
     takeoffs: int = 0
+    reboots: int = 0
     pickups: list = field(default_factory=list)
     planning_ms: list = field(default_factory=list)
     episodes: list = field(default_factory=list)
@@ -169,6 +170,9 @@ class Copilot:
         kind = msg.get_type()
         if kind == "GLOBAL_POSITION_INT":
             obs = self.observer.on_global_position(msg)
+            if self.observer.rebooted:
+                self.observer.rebooted = False
+                self._new_flight()
             if obs is not None:
                 # A newer step replaces one never acted on; _finish_previous steps the belief over it.
                 self.pending_obs = obs
@@ -182,6 +186,19 @@ class Copilot:
             self.observer.on_extended_sys_state(msg)
         elif kind == "SYS_STATUS":
             self.observer.on_sys_status(msg)
+
+    def _new_flight(self) -> None:
+        """The autopilot booted again: forget the flight (belief, tree, who is on board), keep the
+        uploaded mission until mission control sends a new one."""
+        if self.agent is not None:
+            self.agent.close()
+        self.agent, self.belief, self.executing, self.pending_obs = None, None, None, None
+        self.on_ground, self.first_obs_wall = False, None
+        self.status.on_board.clear()
+        self.status.attempted.clear()
+        self.status.known = set(range(len(self.world.victims)))
+        self.stats.reboots += 1
+        self._warn("autopilot rebooted: a new flight")
 
     def _ready(self) -> bool:
         """The first advice needs the mission (or the wait for it to have expired)."""
@@ -469,7 +486,7 @@ class Copilot:
                            "particles": o.belief.num_particles, "lockstep": self.config.lockstep,
                            "region": o.region_mode},
                 "advice_sent": s.advice_sent, "steps_observed": s.steps_observed, "gaps": s.gaps, "faults": s.faults,
-                "replans": s.replans, "takeoffs": s.takeoffs, "pickups": s.pickups,
+                "replans": s.replans, "takeoffs": s.takeoffs, "reboots": s.reboots, "pickups": s.pickups,
                 "mean_planning_ms": mean(s.planning_ms), "mean_episodes_per_step": mean(s.episodes),
                 "mean_belief_update_ms": mean(s.update_ms), "telemetry_rejected": dict(self.observer.state.rejected),
                 "interval_results": {str(k): v for k, v in self.link.interval_results.items()},

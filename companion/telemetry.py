@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 MS_PER_STEP = 5000
+REBOOT_BACKWARDS_MS = 10_000     # time_boot_ms this far back is a new boot of the autopilot, not a stale packet
 UNKNOWN_HDG = 65535
 MAV_LANDED_STATE_ON_GROUND = 1
 MAV_LANDED_STATE_IN_AIR = 2
@@ -53,6 +54,7 @@ class StepObserver:
         self.last_ms = -1
         self.state = TelemetryState()
         self.last_reason = ""
+        self.rebooted = False            # set when a new boot was seen; the caller clears it
 
     def _reject(self, why: str) -> None:
         self.state.rejected[why] = self.state.rejected.get(why, 0) + 1
@@ -64,8 +66,13 @@ class StepObserver:
         step = ms // MS_PER_STEP
         if step == self.last_step:
             return None
-        if ms < self.last_ms:
-            # A reboot of the autopilot or a stale packet: never step the belief backwards.
+        if ms < self.last_ms - REBOOT_BACKWARDS_MS:
+            # The autopilot booted again (a new flight): start over from this sample.
+            self.rebooted = True
+            self.last_step, self.last_ms = -1, -1
+            self.state.landed_state, self.state.landed_state_ms = 0, -1
+        elif ms < self.last_ms:
+            # A stale or reordered packet: never step the belief backwards.
             self._reject("GLOBAL_POSITION_INT time_boot_ms went back")
             return None
         lat, lon = msg.lat * 1e-7, msg.lon * 1e-7

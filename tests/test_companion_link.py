@@ -202,3 +202,23 @@ def test_a_pick_up_then_the_take_off(tmp_path, w1):
     assert session.copilot.stats.pickups == [{"step": 0, "victim": "Victim #1"}]
     texts = [m.text for m in ap.received if m.get_type() == "STATUSTEXT"]
     assert any("Pick-up: Victim #1 on board" in t for t in texts)
+
+
+def test_an_autopilot_reboot_starts_a_new_flight(tmp_path, w1):
+    with running_companion(tmp_path, w1) as (session, port):
+        ap = FakeAutopilot(port, w1)
+        try:
+            ap.ready()
+            first = ap.fly_straight(4)
+            n, e, alt, yaw = _start(w1)
+            ap.position(2, n, e, alt, yaw, ms_offset=100)   # 4.9 s back: a stale packet, refused
+            ap.pump(0.3)
+            again = ap.fly_straight(2)                      # 15 s back: a new boot, a new flight from step 0
+        finally:
+            ap.close()
+    assert [a.step for a in first] == [0, 1, 2, 3] and [a.step for a in again] == [0, 1]
+    assert session.copilot.stats.reboots == 1 and session.copilot.stats.faults == 0
+    assert session.copilot.observer.state.rejected == {"GLOBAL_POSITION_INT time_boot_ms went back": 1}
+    assert not again[1].flags & 2
+    texts = [m.text for m in ap.received if m.get_type() == "STATUSTEXT"]
+    assert any("autopilot rebooted" in t for t in texts)
