@@ -100,6 +100,7 @@ class Copilot:
         self.have_victims = False
         self.have_hospital = False
         self.zone_keys: dict[tuple, str] = {}
+        self.victim_seqs: dict[tuple, int] = {}     # (lat, lon) -> mission item seq
         self.pending_updates: list = []
         self.pending_obs: Observation | None = None
         self.first_obs_wall: float | None = None
@@ -307,6 +308,7 @@ class Copilot:
         for u in updates:
             if u.kind == "victims":
                 changed |= self._set_victims(u.victims, particles)
+                self.victim_seqs = {(v.lat, v.lon): seq for v, seq in zip(u.victims, u.victim_seqs)}
             elif u.kind == "hospital":
                 self.world.hospital = u.hospital
                 if self.agent is not None:
@@ -433,12 +435,17 @@ class Copilot:
         victim = mission.victim if mission.kind == "pickup" else None
         label = (self.world.victims[victim].name if victim is not None else
                  self.world.hospital.name if mission.kind == "deliver" else "")
+        if victim is not None:
+            v = self.world.victims[victim]
+            target_id = self.victim_seqs.get((v.lat, v.lon), victim)
+        else:
+            target_id = int(mission.detail.get("target_vertex", UINT16_MAX))
         info = self.belief.last_update
         mean, std = self.belief.mean(), self.belief.std()
         if mean[ALT] > mean[CEILING]:
             flags |= FLAG_ABOVE_CEILING
         return Advice(obs.step, obs.time_boot_ms, int(action), mission.kind,
-                      target_id=victim if victim is not None else UINT16_MAX, target=tuple(mission.target),
+                      target_id=target_id, target=tuple(mission.target),
                       target_label=label, expected_value=value, region=int(mission.region), episodes=episodes,
                       tree_depth=depth, planning_ms=planning_ms, replans=self.stats.replans, flags=flags,
                       ess=float(info.ess_before) if info is not None else math.nan, mean=mean, std=std,

@@ -32,6 +32,7 @@ MAV_MISSION_INVALID_PARAM5_X = 11
 class MissionUpdate:
     kind: str                       # "victims" | "hospital" | "zones" | "ceiling"
     victims: tuple[Site, ...] = ()
+    victim_seqs: tuple[int, ...] = ()  # each victim's mission item seq (the advice's target id)
     hospital: Site | None = None
     zones: tuple = ()               # NoFlyZone, local frame
     ceiling_m: float = math.nan
@@ -81,8 +82,10 @@ class MissionInbox:
     def _on_commit(self, mission_type: int, items, partner) -> None:
         version = self.receiver.versions[mission_type]
         if mission_type == MISSION:
-            victims = tuple(self._site(f"Victim #{k + 1}", v.lat, v.lon) for k, v in enumerate(decode_victims(items)))
-            self._post(MissionUpdate("victims", victims=victims, version=version))
+            decoded = decode_victims(items)
+            victims = tuple(self._site(f"Victim #{k + 1}", v.lat, v.lon) for k, v in enumerate(decoded))
+            self._post(MissionUpdate("victims", victims=victims, victim_seqs=tuple(v.seq for v in decoded),
+                                     version=version))
         elif mission_type == RALLY:
             points = decode_rally(items)
             if points:

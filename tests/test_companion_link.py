@@ -58,6 +58,7 @@ def test_advice_every_step_after_the_mission_upload(tmp_path, w1):
         assert a.time_boot_ms == 5000 * k
         assert 0 <= a.suggested_action <= int(Action.LAND)
         assert a.mission_action == 1                             # MOVE toward Victim #1's zone
+        assert a.mission_target_id == 65535                      # straight legs: no roadmap vertex
         assert a.particles == 300 and a.episodes >= 0
         lat, lon = w1.frame.to_geodetic(n, e)
         assert abs(a.mean_lat * 1e-7 - float(lat)) < 0.02 and abs(a.mean_lon * 1e-7 - float(lon)) < 0.02
@@ -196,6 +197,7 @@ def test_a_pick_up_then_the_take_off(tmp_path, w1):
         finally:
             ap.close()
     assert land.suggested_action == int(Action.LAND) and land.mission_action == 2 and land.flags & 1
+    assert land.mission_target_id == 0                                             # the victim's item seq
     assert climb.suggested_action == int(Action.CLIMB) and climb.flags & 8          # goal conditions met
     assert again.suggested_action == int(Action.CLIMB)
     assert after.suggested_action != int(Action.LAND) and not after.flags & 2
