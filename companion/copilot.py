@@ -83,7 +83,6 @@ class Copilot:
         zones = ZoneSet()
         self.world = replace(world, victims=(), zones=zones)
         self.world.__dict__["landing_zones"] = world.landing_zones   # cached: do not rebuild
-        self.world.collision.zones = zones
         self.link = link
         self.config = config
         self.clock = clock                # wall time live; the log's time in a replay
@@ -116,8 +115,6 @@ class Copilot:
         try:
             while not should_stop():
                 self.link.health.tick()
-                if self.link.error is not None:
-                    raise RuntimeError(f"MAVLink link failed: {self.link.error}")
                 self._drain(timeout=0.05)
                 self.maybe_step()
         finally:

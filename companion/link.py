@@ -152,7 +152,6 @@ class CompanionLink:
         self.last_advice = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self.error: BaseException | None = None     # set only if the thread itself could not go on
 
     # -- lifecycle ----------------------------------------------------------------------------
     def start(self) -> None:

@@ -14,7 +14,6 @@ makes of the same observations.
 """
 from __future__ import annotations
 
-import queue
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -41,8 +40,6 @@ class ReplayLink:
         self.texts: list[tuple[int, str]] = []
         self.inbox = MissionInbox(self.router.mav, lambda msg: None, world)
         self.health = Health()
-        self.incoming: queue.SimpleQueue = queue.SimpleQueue()
-        self.error = None
         self.autopilot: tuple[int, int] | None = None
         self.interval_results: dict = {}
         self.events: list[dict] = []
