@@ -29,8 +29,12 @@ class CompanionSession:
         out.mkdir(parents=True, exist_ok=True)
         self.tlog_path = out / f"{options.name}.tlog" if options.tlog else None
         self.summary_path = out / f"{options.name}.json"
+        # The decision loop blocks while it plans (a budget, twice on a fresh tree): only silence well
+        # beyond that is a stall for the heartbeat.
+        budget = options.copilot.planning.budget_s or 0.0
         self.link = CompanionLink(world, LinkConfig(endpoints=tuple(options.endpoints), system=options.system,
-                                                    tlog=self.tlog_path, signing_key=options.signing_key))
+                                                    tlog=self.tlog_path, signing_key=options.signing_key,
+                                                    stall_s=max(20.0, 3.0 * budget + 5.0)))
         config = CopilotConfig(**{**options.copilot.__dict__, "summary_path": self.summary_path})
         self.copilot = Copilot(world, self.link, config)
         self._stop = threading.Event()
