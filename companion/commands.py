@@ -34,6 +34,16 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def _probability(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not 0.0 <= value < 1.0:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1), got {text}")
+    return value
+
+
 def _check_common(args) -> None:
     """The output directory; the scenario and terrain files are checked by their loaders."""
     out = Path(args.out_dir)
@@ -58,7 +68,8 @@ def _copilot_config(args, lockstep: bool, world=None):
             raise UserError(f"--roadmap {args.roadmap}: file not found")
         roadmap = load_roadmap(world, args.roadmap)
     planning = MissionOptions(budget_s=None if args.episodes else args.budget, budget_episodes=args.episodes,
-                              belief=BeliefConfig(num_particles=args.particles), region_mode=args.region,
+                              belief=BeliefConfig(num_particles=args.particles, deviation_prob=args.deviation_model),
+                              region_mode=args.region,
                               guide_kind="roadmap" if roadmap is not None else "straight", roadmap=roadmap)
     return CopilotConfig(planning=planning, lockstep=lockstep, mission_wait_s=args.mission_wait, seed=args.seed or 0)
 
@@ -71,6 +82,9 @@ def _add_planning_args(p) -> None:
     p.add_argument("--particles", type=positive_int, default=2000, metavar="N", help="SIR particles (default 2000)")
     p.add_argument("--region", choices=("mass", "mean"), default="mass",
                    help="mission region of the belief: most particle mass (default) or the mean state (paper)")
+    p.add_argument("--deviation-model", type=_probability, default=0.1, metavar="P",
+                   help="the belief expects the pilot to fly another action than advised with probability P "
+                        "(default 0.1; 0: the advice is always flown)")
     p.add_argument("--roadmap", metavar="FILE.npz", default=None,
                    help="guide the rollouts by the mission SSP over this roadmap (`sm2p roadmap build` for the same "
                         "scenario and terrain); default: straight legs between the waypoints")

@@ -488,7 +488,7 @@ class Copilot:
         o = self.options
         return {"config": {"seed": self.config.seed, "budget_s": o.budget_s, "episodes": o.budget_episodes,
                            "particles": o.belief.num_particles, "lockstep": self.config.lockstep,
-                           "region": o.region_mode},
+                           "region": o.region_mode, "deviation_model": o.belief.deviation_prob},
                 "advice_sent": s.advice_sent, "steps_observed": s.steps_observed, "gaps": s.gaps, "faults": s.faults,
                 "replans": s.replans, "takeoffs": s.takeoffs, "reboots": s.reboots, "pickups": s.pickups,
                 "mean_planning_ms": mean(s.planning_ms), "mean_episodes_per_step": mean(s.episodes),

@@ -35,9 +35,11 @@ from typing import Callable
 import numpy as np
 from numba import njit
 
-from scenarios.helicopter import ALT, CEILING, EAST, NORTH, YAW, HelicopterModel, eq2_step, wrap_angle
+from scenarios.helicopter import (ALT, CEILING, EAST, NAVIGATION_ACTIONS, NORTH, YAW, HelicopterModel, eq2_step,
+                                  wrap_angle)
 
 LAND_ACTION = 7  # scenarios.helicopter.Action.LAND: the state is held
+_NAVIGATION = tuple(int(a) for a in NAVIGATION_ACTIONS)
 
 
 @dataclass(frozen=True)
@@ -48,6 +50,11 @@ class BeliefConfig:
     outlier_chi2: float = 25.0            # best particle's squared normalised residual (4 dof) beyond this
     outlier_min_ess_fraction: float = 0.5
     outlier_reseed_fraction: float = 0.05
+    # The pilot may fly another action than the advised one (SPEC: the pilot executes the strategy
+    # "with some potential deviations"): each particle is propagated with another navigation action,
+    # uniformly chosen, with this probability. 0 (the model's own closed loop): every particle flies
+    # the advised action. With 0 a deviation is an outlier the belief follows only slowly.
+    deviation_prob: float = 0.0
 
     def __post_init__(self) -> None:
         if self.num_particles < 1:
@@ -56,6 +63,8 @@ class BeliefConfig:
             raise ValueError("ess fractions must be in (0, 1]")
         if not 0.0 <= self.outlier_reseed_fraction < 1.0:
             raise ValueError("outlier_reseed_fraction must be in [0, 1)")
+        if not 0.0 <= self.deviation_prob < 1.0:
+            raise ValueError("deviation_prob must be in [0, 1)")
         if self.resampler != "systematic" and self.resampler.removeprefix("filterpy-") not in FILTERPY_NAMES:
             raise ValueError(f"unknown resampler {self.resampler!r}")
 
@@ -122,6 +131,21 @@ def propagate_kernel(states, action, rates, sigma, rng, dt, v_max, fuel_burn):
         eq2_step(states, states, k, alpha, dh, dth, dt, v_max, fuel_burn)
 
 
+@njit(cache=True, nogil=True, fastmath=True)
+def propagate_deviating_kernel(states, action, others, deviation_prob, rates, sigma, rng, dt, v_max, fuel_burn):
+    """As propagate_kernel, but each particle flies one of `others` (uniformly) with `deviation_prob`."""
+    for k in range(states.shape[0]):
+        a = action
+        if rng.random() < deviation_prob:
+            a = others[rng.integers(0, others.shape[0])]
+        if a == LAND_ACTION:
+            continue
+        alpha = rates[a, 0] + sigma[0] * rng.standard_normal()
+        dh = rates[a, 1] + sigma[1] * rng.standard_normal()
+        dth = rates[a, 2] + sigma[2] * rng.standard_normal()
+        eq2_step(states, states, k, alpha, dh, dth, dt, v_max, fuel_burn)
+
+
 class SIRBelief:
     """Particles [N, 7] (scenarios.helicopter columns) with log-weights."""
 
@@ -152,10 +176,18 @@ class SIRBelief:
 
     # ----- the two halves of an update ---------------------------------------------------------
     def propagate(self, action: int, rng: np.random.Generator | None = None) -> None:
-        """s' ~ T(s, action, .) for every particle (call while the action executes)."""
+        """s' ~ T(s, action, .) for every particle (call while the action executes); with
+        `deviation_prob` some particles fly another navigation action (the pilot's deviations)."""
         v = self.model.vehicle
-        propagate_kernel(self.particles, int(action), self._rates, self._ctrl_sigma,
-                         self.rng if rng is None else rng, v.dt_s, v.v_max, v.fuel_per_step_kg)
+        rng = self.rng if rng is None else rng
+        p = self.config.deviation_prob
+        if p > 0.0 and int(action) != LAND_ACTION:
+            others = np.array([a for a in _NAVIGATION if a != int(action)], dtype=np.int64)
+            propagate_deviating_kernel(self.particles, int(action), others, p, self._rates, self._ctrl_sigma, rng,
+                                       v.dt_s, v.v_max, v.fuel_per_step_kg)
+            return
+        propagate_kernel(self.particles, int(action), self._rates, self._ctrl_sigma, rng, v.dt_s, v.v_max,
+                         v.fuel_per_step_kg)
 
     def update(self, observation: np.ndarray) -> UpdateInfo:
         """Reweight by the observation's likelihood (tempered for an outlier), resample if needed."""

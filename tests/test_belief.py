@@ -115,3 +115,40 @@ def test_config_errors():
         BeliefConfig(ess_fraction=0.0)
     idx = systematic_resample(np.array([0.0, 1.0, 0.0]), np.random.default_rng(0))
     assert idx.tolist() == [1, 1, 1]
+
+
+def _deviating_pilot_errors(deviation_prob: float, seed: int = 5, steps: int = 60) -> np.ndarray:
+    """The belief propagates the advised action; the pilot flies another one a fifth of the time."""
+    rng = np.random.default_rng(seed)
+    truth = make_state(0.0, 0.0, 500.0, 0.3, 40.0, 100.0, 800.0)[None, :]
+    belief = SIRBelief.around(MODEL, truth[0], BeliefConfig(num_particles=3000, deviation_prob=deviation_prob),
+                              rng=np.random.default_rng(seed + 100))
+    errors = []
+    for t in range(steps):
+        advised = int(rng.integers(0, 6))
+        flown = int(rng.integers(0, 6)) if rng.random() < 0.2 else advised
+        truth = MODEL.step(truth, flown, rng)
+        belief.propagate(advised)
+        belief.update(MODEL.observe(truth, rng)[0])
+        errors.append(belief.mean()[:3] - truth[0, :3])
+    return np.array(errors)
+
+
+def test_modelled_pilot_deviations_keep_the_belief_on_the_truth():
+    blind = _deviating_pilot_errors(0.0)
+    aware = _deviating_pilot_errors(0.15)
+    err = lambda e: float(np.mean(np.abs(e[10:, 2])) + np.mean(np.hypot(e[10:, 0], e[10:, 1])))  # noqa: E731
+    assert err(aware) < 0.7 * err(blind)
+    assert np.max(np.abs(aware[10:, 2])) < 25.0
+
+
+def test_deviation_prob_zero_is_the_plain_propagation():
+    a = SIRBelief.around(MODEL, make_state(0, 0, 500, 0.3, 40, 100, 800), BeliefConfig(num_particles=500),
+                         rng=np.random.default_rng(1))
+    b = SIRBelief.around(MODEL, make_state(0, 0, 500, 0.3, 40, 100, 800),
+                         BeliefConfig(num_particles=500, deviation_prob=0.0), rng=np.random.default_rng(1))
+    a.propagate(2)
+    b.propagate(2)
+    assert np.array_equal(a.particles, b.particles)
+    with pytest.raises(ValueError):
+        BeliefConfig(deviation_prob=1.0)
