@@ -116,8 +116,9 @@ def run_companion(args) -> int:
 
 
 def _short(summary: dict) -> dict:
-    keep = ("advice_sent", "steps_observed", "gaps", "faults", "replans", "takeoffs", "reboots", "pickups", "mean_planning_ms",
-            "mean_episodes_per_step", "mean_belief_update_ms", "telemetry_rejected", "autopilot")
+    keep = ("advice_sent", "steps_observed", "gaps", "faults", "replans", "takeoffs", "reboots", "outside_map_steps",
+            "pickups", "mean_planning_ms", "mean_episodes_per_step", "mean_belief_update_ms", "telemetry_rejected",
+            "autopilot")
     return {k: summary.get(k) for k in keep}
 
 

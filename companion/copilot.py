@@ -63,6 +63,7 @@ class CopilotStats:
     replans: int = 0
     takeoffs: int = 0
     reboots: int = 0
+    outside_map_steps: int = 0
     pickups: list = field(default_factory=list)
     planning_ms: list = field(default_factory=list)
     episodes: list = field(default_factory=list)
@@ -109,6 +110,7 @@ class Copilot:
         self.stats = CopilotStats()
         self.last_timing = None
         self.replanning = False
+        self._warned: dict[str, float] = {}
 
     # ----- the loop -----------------------------------------------------------------------------
     def run(self, should_stop=lambda: False) -> None:
@@ -177,7 +179,7 @@ class Copilot:
                 self.stats.steps_observed += 1
                 if self.first_obs_wall is None:
                     self.first_obs_wall = self.clock()
-            elif self.observer.last_reason:
+            if self.observer.last_reason:
                 self._warn(self.observer.last_reason)
                 self.observer.last_reason = ""
         elif kind == "EXTENDED_SYS_STATE":
@@ -213,7 +215,13 @@ class Copilot:
     # ----- one step -----------------------------------------------------------------------------
     def _step(self, obs: Observation) -> None:
         k = obs.step
+        if obs.outside_map:
+            self._publish(self._return_to_map(obs))
+            self.write_summary()
+            return
         try:
+            if self.executing is not None and self.executing[1] == "outside":
+                self._back_on_map(obs)
             self._finish_previous(obs)
             zones, changed = self._apply_updates()
             if self.belief is None:
@@ -232,6 +240,29 @@ class Copilot:
             advice = self._fallback(obs)
         self._publish(advice)
         self.write_summary()
+
+    def _return_to_map(self, obs: Observation) -> Advice:
+        """Beyond the mission map there is no terrain to plan over: turn toward the hospital (flagged
+        STALE) until the aircraft is back over the map, then plan afresh from that observation."""
+        if self.executing is not None and self.executing[1] != "outside" and self.agent is not None:
+            self.agent.abandon_step()
+        h = self.world.hospital
+        bearing = math.atan2(h.east - obs.vector[1], h.north - obs.vector[0])
+        error = (bearing - obs.vector[3] + math.pi) % (2.0 * math.pi) - math.pi
+        action = Action.HOLD if abs(error) < math.radians(10.0) else (
+            Action.TURN_RIGHT if error > 0 else Action.TURN_LEFT)
+        self.executing = (obs.step, "outside", action)
+        self.stats.outside_map_steps += 1
+        return Advice(obs.step, obs.time_boot_ms, int(action), "deliver" if self.status.goal_conditions else "move",
+                      target=(h.north, h.east, h.elevation), target_label=h.name, flags=FLAG_STALE)
+
+    def _back_on_map(self, obs: Observation) -> None:
+        """Back from beyond the map: the belief restarts at this observation, the tree is rebuilt."""
+        self.executing = None
+        if self.belief is not None:
+            self._reset_belief_at(obs, speed=obs.ground_speed_mps)
+        if self.agent is not None:
+            self.agent.reset_planner()
 
     def _finish_previous(self, obs: Observation) -> None:
         if self.executing is None:
@@ -478,6 +509,12 @@ class Copilot:
         self.stats.advice_sent += 1
 
     def _warn(self, text: str) -> None:
+        """A STATUSTEXT warning, the same text at most every 10 s (a bad stream repeats itself at 1 Hz);
+        every occurrence still counts where it is counted."""
+        now = time.monotonic()
+        if now - self._warned.get(text, -math.inf) < 10.0:
+            return
+        self._warned[text] = now
         self.stats.warnings.append(text)
         self.link.statustext(SEVERITY_WARNING, f"SM2P: {text}")
 
@@ -490,7 +527,8 @@ class Copilot:
                            "particles": o.belief.num_particles, "lockstep": self.config.lockstep,
                            "region": o.region_mode, "deviation_model": o.belief.deviation_prob},
                 "advice_sent": s.advice_sent, "steps_observed": s.steps_observed, "gaps": s.gaps, "faults": s.faults,
-                "replans": s.replans, "takeoffs": s.takeoffs, "reboots": s.reboots, "pickups": s.pickups,
+                "replans": s.replans, "takeoffs": s.takeoffs, "reboots": s.reboots,
+                "outside_map_steps": s.outside_map_steps, "pickups": s.pickups,
                 "mean_planning_ms": mean(s.planning_ms), "mean_episodes_per_step": mean(s.episodes),
                 "mean_belief_update_ms": mean(s.update_ms), "telemetry_rejected": dict(self.observer.state.rejected),
                 "interval_results": {str(k): v for k, v in self.link.interval_results.items()},

@@ -31,6 +31,7 @@ class Observation:
     ground_speed_mps: float     # from vx/vy (cm/s), for the first belief only
     lat: float
     lon: float
+    outside_map: bool = False   # beyond the mission map: no terrain to plan over (the advice turns back)
 
 
 @dataclass
@@ -83,15 +84,16 @@ class StepObserver:
         if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0 and math.isfinite(alt)):
             self._reject("GLOBAL_POSITION_INT lat/lon out of range")
             return None
-        if not bool(self.bounds.contains(lat, lon)):
+        outside = not bool(self.bounds.contains(lat, lon))
+        if outside:
+            # Still an observation (the frame extends beyond the map), but none the planners can use.
             self._reject("GLOBAL_POSITION_INT outside the mission map")
-            return None
         n, e = self.frame.to_local(lat, lon)
         hdg = math.radians(msg.hdg / 100.0)
         hdg = (hdg + math.pi) % (2.0 * math.pi) - math.pi
         self.last_step, self.last_ms = step, ms
         return Observation(step, ms, np.array([float(n), float(e), alt, hdg]),
-                           math.hypot(msg.vx, msg.vy) / 100.0, lat, lon)
+                           math.hypot(msg.vx, msg.vy) / 100.0, lat, lon, outside)
 
     def on_extended_sys_state(self, msg) -> None:
         self.state.landed_state = int(msg.landed_state)

@@ -94,8 +94,8 @@ def test_bad_telemetry_is_rejected_and_named(tmp_path, w1):
         try:
             ap.ready()
             ap.position(0, n, e, alt, yaw, hdg_cdeg=65535)          # heading unknown
-            ap.mav.global_position_int_send(5000, 10 * 10**7, 10 * 10**7, 500_000, 0, 0, 0, 0, 0)  # off the map
-            warn = ap.wait("STATUSTEXT", where=lambda m: "outside the mission map" in m.text)
+            ap.mav.global_position_int_send(2000, 95 * 10**7, 10 * 10**7, 500_000, 0, 0, 0, 0, 0)  # latitude 95: no
+            warn = ap.wait("STATUSTEXT", where=lambda m: "lat/lon out of range" in m.text)
             assert warn.severity == 4
             ap.position(2, n, e, alt, yaw)                           # a good one is used
             a = ap.wait("SM2P_ADVICE")
@@ -103,7 +103,34 @@ def test_bad_telemetry_is_rejected_and_named(tmp_path, w1):
             ap.close()
     assert a.step == 2
     rejected = session.copilot.observer.state.rejected
-    assert rejected == {"GLOBAL_POSITION_INT hdg unknown": 1, "GLOBAL_POSITION_INT outside the mission map": 1}
+    assert rejected == {"GLOBAL_POSITION_INT hdg unknown": 1, "GLOBAL_POSITION_INT lat/lon out of range": 1}
+
+
+def test_beyond_the_map_the_advice_turns_back_then_planning_resumes(tmp_path, w1):
+    """No terrain beyond the mission map: the companion keeps advising, a turn toward the hospital
+    flagged STALE, and plans afresh once the aircraft is back over the map."""
+    n, e, alt, yaw = _start(w1)
+    far_north = w1.frame.to_local(w1.scenario.map.bounds().north + 0.05, 9.40)
+    with running_companion(tmp_path, w1) as (session, port):
+        ap = FakeAutopilot(port, w1)
+        try:
+            ap.ready()
+            ap.fly_straight(2)
+            ap.position(2, float(far_north[0]), float(far_north[1]), 600.0, 0.0)      # heading north, away
+            out = ap.wait("SM2P_ADVICE", where=lambda m: m.step == 2)
+            ap.position(3, float(far_north[0]) - 300.0, float(far_north[1]), 600.0, 0.0)
+            out2 = ap.wait("SM2P_ADVICE", where=lambda m: m.step == 3)
+            ap.position(4, n, e, alt, yaw)                                            # back over the map
+            back = ap.wait("SM2P_ADVICE", where=lambda m: m.step == 4)
+            ap.pump(0.3)
+        finally:
+            ap.close()
+    for a in (out, out2):
+        assert a.flags & 2 and a.suggested_action in (int(Action.TURN_LEFT), int(Action.TURN_RIGHT))
+    assert not back.flags & 2 and session.copilot.stats.faults == 0
+    assert session.copilot.stats.outside_map_steps == 2
+    warnings = [m.text for m in ap.received if m.get_type() == "STATUSTEXT" and "outside the mission map" in m.text]
+    assert len(warnings) == 1                          # said once, not at every sample
 
 
 def test_a_planner_fault_keeps_the_heartbeat_and_advises_from_the_last_plan(tmp_path, w1, monkeypatch):
