@@ -94,9 +94,8 @@ def _add_planning_args(p) -> None:
 
 # ----- sm2p companion ---------------------------------------------------------------------------
 def run_companion(args) -> int:
-    from companion.session import CompanionSession, SessionOptions
+    from companion.session import CompanionSession, SessionOptions, warm_up
     from scenarios.world import load_world
-
     from sm2p_dialect.links import parse_endpoint
 
     _check_common(args)
@@ -107,6 +106,7 @@ def run_companion(args) -> int:
     options = SessionOptions(endpoints=tuple(args.connect or ("udpin:0.0.0.0:14550",)), system=args.system,
                              copilot=_copilot_config(args, args.lockstep, world), out_dir=Path(args.out_dir), name=name,
                              tlog=not args.no_tlog, signing_key=key_from_args(args))
+    warm_up(world, options.copilot.planning)
     session = CompanionSession(world, options)
     print(f"sm2p companion: {world.scenario.name}, component 191 on {', '.join(options.endpoints)}; "
           f"summary -> {session.summary_path}", file=sys.stderr, flush=True)
@@ -124,7 +124,7 @@ def _short(summary: dict) -> dict:
 
 # ----- sm2p fly ---------------------------------------------------------------------------------
 def run_fly(args) -> int:
-    from companion.session import CompanionSession, SessionOptions
+    from companion.session import CompanionSession, SessionOptions, warm_up
     from scenarios.map_picture import write_map
     from scenarios.world import load_world
 
@@ -149,11 +149,12 @@ def run_fly(args) -> int:
     options = SessionOptions(endpoints=("udpin:127.0.0.1:0",), copilot=copilot,
                              out_dir=out_dir, name=f"{name}-companion",
                              signing_key=load_key(key_text) if key_text else None)
+    warm_up(world, copilot.planning)
     session = CompanionSession(world, options)
     port = session.link.bound_port
     budget = args.budget if not args.episodes else 1.0
     timing = (["--speedup", f"{args.realtime:g}"] if realtime else
-              ["--lockstep", "--speedup", "inf", "--lockstep-timeout", f"{max(15.0, 4 * budget + 10):g}"])
+              ["--lockstep", "--speedup", "inf", "--lockstep-timeout", f"{max(60.0, 4 * budget + 10):g}"])
     cmd = [sys.executable, "-m", "companion.cli", "sitl", "--scenario", args.scenario, "--seed", str(seed), *timing,
            "--endpoint", f"udpout:127.0.0.1:{port}", "--out-dir", str(out_dir), "--run-name", name,
            "--pilot-deviation", str(args.pilot_deviation), "--pilot-delay", str(args.pilot_delay)]

@@ -111,6 +111,7 @@ class Copilot:
         self.last_timing = None
         self.replanning = False
         self._warned: dict[str, float] = {}
+        self._fallback_ready = False
 
     # ----- the loop -----------------------------------------------------------------------------
     def run(self, should_stop=lambda: False) -> None:
@@ -450,6 +451,11 @@ class Copilot:
             flags |= FLAG_GOAL_CONDITIONS
         advice = self._advice(obs, decision.action, decision.mission_action, value=value, episodes=episodes,
                               depth=max(depth, 0), planning_ms=planning_ms, flags=flags)
+        if not self._fallback_ready:
+            # The fallback's steering kernel compiles on first use (seconds on a cold numba cache):
+            # compile it now, on a good step, not in the middle of a fault.
+            planner.problem.controller_actions(advice.mean[None, :])
+            self._fallback_ready = True
         self.agent.begin(decision)
         self.executing = (obs.step, "land" if decision.action == Action.LAND else "tree", decision)
         self.stats.planning_ms.append(round(planning_ms, 1))

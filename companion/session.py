@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import signal
 import threading
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -21,6 +22,27 @@ class SessionOptions:
     name: str = "companion"
     tlog: bool = True
     signing_key: bytes | None = None
+
+
+def warm_up(world, planning) -> float:
+    """Compile the planner's kernels before flying: two steps of the model's own closed loop at a few
+    episodes, and the steering controller the fallback uses. Seconds the first time on a machine (numba
+    writes its cache), about one afterwards; without it the first steps of a flight would wait for the
+    compiler (a lockstep autopilot times out, a real-time pilot gets no advice)."""
+    from dataclasses import replace as _replace
+
+    from planners.belief import BeliefConfig
+    from planners.heli.mission import MissionRun, reset_zones
+
+    t0 = time.perf_counter()
+    options = _replace(planning, budget_s=None, budget_episodes=8, max_steps=2,
+                       belief=BeliefConfig(num_particles=64, deviation_prob=planning.belief.deviation_prob))
+    run = MissionRun(world, options, seed=0, run=0)
+    run.fly()
+    if run.agent.planner is not None:
+        run.agent.planner.problem.controller_actions(run.belief.mean()[None, :])
+    reset_zones(world)
+    return time.perf_counter() - t0
 
 
 class CompanionSession:

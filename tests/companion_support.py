@@ -76,7 +76,8 @@ class FakeAutopilot:
             self.received.append(m)
         return out
 
-    def wait(self, kind: str, timeout: float = 10.0, where=lambda m: True):
+    def wait(self, kind: str, timeout: float = 60.0, where=lambda m: True):
+        """The first `kind` message that satisfies `where` (generous: a cold numba cache compiles first)."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             for m in self.pump(0.1):
@@ -117,7 +118,8 @@ class FakeAutopilot:
         for k in range(steps):
             d = speed * 5.0 * k
             self.position(k, n + d * math.cos(yaw), e + d * math.sin(yaw), alt, yaw)
-            out.append(self.wait("SM2P_ADVICE", where=lambda m, k=k: m.step == k))
+            # Generous: on a cold numba cache (a fresh clone) the first steps compile the planner's kernels.
+            out.append(self.wait("SM2P_ADVICE", timeout=90.0, where=lambda m, k=k: m.step == k))
         return out
 
     def close(self) -> None:

@@ -19,8 +19,8 @@ def test_lockstep_flight_every_step_advised(tmp_path):
     w = world("1")
     with running_companion(tmp_path / "c", w) as (session, port):
         with running_sitl(tmp_path / "s", endpoints=(f"udpout:127.0.0.1:{port}",), speedup=float("inf"),
-                          lockstep=True, lockstep_timeout_s=20.0, max_steps=14) as (run, _):
-            run_thread_wait(run, 120)
+                          lockstep=True, lockstep_timeout_s=90.0, max_steps=14) as (run, _):
+            run_thread_wait(run, 240)
     sitl = run.sitl
     assert sitl.ac.outcome is not None and sitl.ac.outcome.cause == "step_limit"
     assert sitl.lockstep_timeouts == 0
@@ -37,8 +37,8 @@ def test_scenario_2_zone_arrives_as_a_fence_and_is_repaired(tmp_path):
     planning = replace(FAST_PLANNING, budget_episodes=160)
     with running_companion(tmp_path / "c", w, planning=planning) as (session, port):
         with running_sitl(tmp_path / "s", scenario="2", endpoints=(f"udpout:127.0.0.1:{port}",),
-                          speedup=float("inf"), lockstep=True, lockstep_timeout_s=20.0, max_steps=18) as (run, _):
-            run_thread_wait(run, 150)
+                          speedup=float("inf"), lockstep=True, lockstep_timeout_s=90.0, max_steps=18) as (run, _):
+            run_thread_wait(run, 240)
     s = session.copilot.summary()
     assert run.sitl.lockstep_timeouts == 0
     assert s["zones"], s            # the block_current_leg circle of step 15
@@ -167,8 +167,8 @@ def test_the_companion_flies_through_mavproxy(tmp_path):
                                 cwd=tmp_path)
         try:
             with running_sitl(tmp_path / "s", endpoints=(f"udpout:127.0.0.1:{master}",), speedup=float("inf"),
-                              lockstep=True, lockstep_timeout_s=20.0, max_steps=8) as (run, _):
-                run_thread_wait(run, 120)
+                              lockstep=True, lockstep_timeout_s=90.0, max_steps=8) as (run, _):
+                run_thread_wait(run, 240)
         finally:
             stop_process(proc)
     s = session.copilot.summary()
@@ -196,8 +196,8 @@ def test_the_companion_with_the_mission_ssp_over_a_roadmap(tmp_path):
     planning = replace(FAST_PLANNING, guide_kind="roadmap", roadmap=hand_made_roadmap(w), budget_episodes=64)
     with running_companion(tmp_path / "c", w, planning=planning) as (session, port):
         with running_sitl(tmp_path / "s", endpoints=(f"udpout:127.0.0.1:{port}",), speedup=float("inf"),
-                          lockstep=True, lockstep_timeout_s=20.0, max_steps=10) as (run, _):
-            run_thread_wait(run, 120)
+                          lockstep=True, lockstep_timeout_s=90.0, max_steps=10) as (run, _):
+            run_thread_wait(run, 240)
         guide = session.copilot.agent.guide
     s = session.copilot.summary()
     assert type(guide).__name__ == "RoadmapGuide"
