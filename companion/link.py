@@ -87,11 +87,12 @@ class WakePort(Port):
             pass  # already poked (the buffer is full) or closing: either way the thread wakes
 
     def recv_chunks(self) -> list[bytes]:
+        """Empty the wake-up bytes (until the socket would block); they carry nothing."""
         try:
             while self._rx.recv(4096):
-                pass
+                continue
         except (BlockingIOError, OSError):
-            pass
+            return []
         return []
 
     def send(self, data: bytes) -> None:

@@ -42,12 +42,9 @@ def load_key(text: str, flag: str = "--signing-key") -> bytes:
             raise UserError(f"{flag} {path}: not a text file") from None
     if not text:
         raise UserError(f"{flag}: the key is empty")
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text)
-        except ValueError:
-            pass
-    return hashlib.sha256(text.encode("utf-8")).digest()
+    if len(text) == 64 and all(c in "0123456789abcdefABCDEF" for c in text):
+        return bytes.fromhex(text)
+    return hashlib.sha256(text.encode("utf-8")).digest()   # a passphrase
 
 
 def protected_ids(mav_module) -> frozenset[int]:
