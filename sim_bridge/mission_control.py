@@ -18,7 +18,7 @@ the autopilot's time_boot_ms (step = time_boot_ms // 5000):
   when it appears, meets it within a few steps if it keeps its course, and can still turn away: at
   60 m/s and 4 deg/s its turn radius is 860 m, and missing a 600 m circle dead ahead needs its centre
   sqrt(600^2 + 2 * 600 * 860) = 1,180 m away, plus the step the companion may take to hear of it
-  (a lead of 300 m, as before, made the zone a trap: 2 of 3 SITL flights entered it);
+  (a lead of 300 m, as before, made the zone a trap: 2 of 4 companion flights entered it);
 - the cloud ceiling: SM2P_CLOUD_CEILING, broadcast, at start, at every change of weather.reports and
   repeated every 12 steps.
 Every MISSION_ACK, upload start and failure is logged (`log` records, also returned in the SITL's
