@@ -84,7 +84,7 @@ class WakePort(Port):
         try:
             self._tx.send(b"\0")
         except (BlockingIOError, OSError):
-            pass  # already poked (the buffer is full) or closing: either way the thread wakes
+            return  # already poked (the buffer is full) or closing: either way the thread wakes
 
     def recv_chunks(self) -> list[bytes]:
         """Empty the wake-up bytes (until the socket would block); they carry nothing."""

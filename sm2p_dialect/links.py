@@ -26,6 +26,19 @@ MAX_UDP_PEERS = 16
 UDP_BATCH_BYTES = 1400        # telemetry packets of one instant share a datagram up to this size
 
 
+def _listening_socket(kind: int, host: str, port: int, name: str) -> socket.socket:
+    """A non-blocking socket bound to (host, port) (all interfaces when host is empty); UserError if not."""
+    sock = socket.socket(socket.AF_INET, kind)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((host or "0.0.0.0", port))
+    except OSError as exc:
+        sock.close()
+        raise UserError(f"--endpoint {name}: cannot bind ({exc.strerror})") from None
+    sock.setblocking(False)
+    return sock
+
+
 class Port:
     """One MAVLink byte stream (its own parser in the router)."""
 
@@ -130,13 +143,7 @@ class UdpOutPort(_Batching, Port):
 class UdpInPort(_Batching, Port):
     def __init__(self, host: str, port: int):
         self.name = f"udpin:{host}:{port}"
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            self.sock.bind((host or "0.0.0.0", port))
-        except OSError as exc:
-            raise UserError(f"--endpoint {self.name}: cannot bind ({exc.strerror})") from None
-        self.sock.setblocking(False)
+        self.sock = _listening_socket(socket.SOCK_DGRAM, host, port, self.name)
         self.peers: dict[tuple, float] = {}
         self.errors = 0
         self._init_batch()
@@ -290,14 +297,8 @@ class TcpClientPort(_Buffered):
 class TcpServer:
     def __init__(self, host: str, port: int):
         self.name = f"tcpin:{host}:{port}"
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            self.sock.bind((host or "0.0.0.0", port))
-        except OSError as exc:
-            raise UserError(f"--endpoint {self.name}: cannot bind ({exc.strerror})") from None
+        self.sock = _listening_socket(socket.SOCK_STREAM, host, port, self.name)
         self.sock.listen(8)
-        self.sock.setblocking(False)
         self.closed = False
 
     @property
