@@ -20,6 +20,13 @@ def _isolated_cache(tmp_path_factory):
     yield
 
 
+def pytest_collection_modifyitems(config, items):
+    """Every test that reads ../shared (through the `real_terrain_path` fixture) is `real_terrain`."""
+    for item in items:
+        if "real_terrain_path" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.real_terrain)
+
+
 @pytest.fixture(scope="session")
 def real_terrain_path() -> Path:
     if not REAL_TERRAIN.exists():

@@ -64,13 +64,15 @@ def test_parallel_step_keeps_the_planned_branch(setup):
 def test_same_seeds_same_decisions(setup):
     world, guide = setup
     picks = []
-    for _ in range(2):
-        planner = make_planner(world, guide, seed=3)
+    for seed in (3, 3, 4):
+        planner = make_planner(world, guide, seed=seed)
         a = planner.plan(Budget(episodes=128))
         planner.begin(a, Budget(episodes=128))
         planner.end(world.model.observe(world.start_state[None, :], np.random.default_rng(1))[0])
-        picks.append((a, planner.best_action(), planner.abt.action_values()[1].tolist()))
+        picks.append((a, planner.best_action(), planner.abt.action_values()[1].tolist(),
+                      planner.belief.mean().tolist()))
     assert picks[0] == picks[1]
+    assert picks[2] != picks[0]          # the seeds decide: another seed, another tree and belief
 
 
 def test_zone_change_repairs_episodes_through_the_zone():

@@ -119,3 +119,15 @@ def test_map_wide_queries_agree_with_shapely(zones, frame):
     assert (ids >= 0).sum() > 100
     target = zones.zone_for(n0, e0)
     assert np.array_equal(zones.locator(target.id).contains(north, east), ids == target.id)
+
+
+def test_the_readme_figures_of_the_real_mesh(zones, frame):
+    """The deterministic figures the README quotes (section "Landing zones"): 1,928 zones, the victims'
+    target zone centres 30, 176 and 371 m away."""
+    assert len(zones) == 1928
+    distances = {}
+    for name, (lat, lon) in VICTIMS.items():
+        north, east = (float(c) for c in frame.to_local(lat, lon))
+        distances[name] = zones.describe_target(north, east)["distance_to_centre_m"]
+    # Measured 30.4, 175.5 and 370.5 m: the README's whole metres, to within a metre.
+    assert distances == pytest.approx({"Victim #1": 30.0, "Victim #2": 176.0, "Victim #3": 371.0}, abs=1.0)

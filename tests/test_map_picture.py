@@ -242,7 +242,7 @@ def test_real_terrain_grid_marks_the_area_without_data(real_terrain_path):
 
 
 def test_roadmap_overlay_is_drawn_and_joins_the_legend(tmp_path, capsys, monkeypatch, world1):
-    roadmap_mod = pytest.importorskip("planners.roadmap.roadmap")
+    import planners.roadmap.roadmap as roadmap_mod   # the project's own module: an import error must fail
     from planners.roadmap.config import RoadmapConfig
     from planners.roadmap.dense import DenseGraph
     from planners.roadmap.space import obstacles_hash

@@ -35,6 +35,7 @@ def test_check_prints_one_json_line_and_its_exit_code_follows_the_properties(bui
     assert result["failed"] == [] or code == 1
 
 
+@pytest.mark.real_terrain
 def test_check_against_another_terrain_is_a_one_line_error(built, capsys, tmp_path):
     from test_roadmap_support import REAL_TERRAIN
 

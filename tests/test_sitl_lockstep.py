@@ -55,15 +55,16 @@ def test_each_step_waits_for_its_advice(tmp_path):
 
 def test_same_seed_same_advice_same_flight(tmp_path):
     flights = []
-    for i in range(2):
+    for i, seed in enumerate((42, 42, 43)):
         c = Client.listening()
-        with running_sitl(tmp_path / str(i), endpoints=(c.url,), seed=42, lockstep=True, lockstep_timeout_s=5.0,
+        with running_sitl(tmp_path / str(i), endpoints=(c.url,), seed=seed, lockstep=True, lockstep_timeout_s=5.0,
                           mission_control="none") as (run, _):
             try:
                 flights.append(fly(c, 5)[1][:5])
             finally:
                 c.close()
     assert flights[0] == flights[1]
+    assert flights[2] != flights[0]      # the seed decides: another seed, another flight
 
 
 def test_without_advice_the_step_times_out_and_the_pilot_keeps_its_action(tmp_path):
