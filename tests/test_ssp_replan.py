@@ -165,3 +165,128 @@ def test_replans_that_run_out_of_budget_are_flagged_incomplete():
     assert partial.action[partial.start] >= 0  # still the best action known so far
     cut = planner.remove_edges(graph.edges[:3], start, budget_s=0.0)
     assert not cut.complete
+
+
+def test_solver_names():
+    from planners.ssp.replan import MISSION_SOLVERS
+
+    assert MISSION_SOLVERS == ("sweep", "ssipp", "ssipp-hroc")
+    spec = MissionSpec(hospital_vertex=2, full_tank_kg=40.0, fuel_level_kg=1.0)
+    with pytest.raises(ValueError, match="sweep, ssipp, ssipp-hroc"):
+        MissionPlanner(two_route_graph(), spec, solver="lrtdp")
+    with pytest.raises(ValueError, match="h-roc"):
+        MissionPlanner(two_route_graph(), spec, solver="ssipp-hroc", heuristic="travel")
+    problem = MissionSSP(two_route_graph(), spec)
+    exact = FuelSweepSolver().solve(problem, problem.start_state(0))
+    for name, heuristic in (("sweep", None), ("ssipp", "travel"), ("ssipp-hroc", "hroc")):
+        planner = MissionPlanner(two_route_graph(), spec, solver=name)
+        start = planner.problem.start_state(0)
+        policy = planner.plan(start)
+        assert planner.solver_name == name and planner.heuristic_name == heuristic
+        assert policy.solver == ("sweep" if name == "sweep" else "ssipp")
+        if heuristic:
+            assert policy.stats["heuristic"] == heuristic
+        assert policy.complete and policy.start_value == pytest.approx(exact.value[planner.problem.encode(start)],
+                                                                       abs=1e-2)
+
+
+@pytest.mark.parametrize("solver", ["sweep", "ssipp"])
+def test_restoring_a_zones_edges_gives_back_the_original_plan(solver):
+    graph = random_geometric_graph(20, np.random.default_rng(2), extent_m=(8000.0, 8000.0), mean_degree=5)
+    spec = MissionSpec(hospital_vertex=19, victims=(Victim("a", 7),), full_tank_kg=60.0, fuel_level_kg=2.0)
+    planner = MissionPlanner(graph, spec, solver=solver)
+    start = planner.problem.start_state(0)
+    original = planner.plan(start)
+    first = policy_path(original, start).vertices[1]
+    cut = graph.edges[(graph.edges == first).any(axis=1)]
+    planner.remove_edges(cut, start)
+    assert planner.graph.n_edges == graph.n_edges - len(cut)
+    restored = planner.restore_edges(np.concatenate([cut, [[0, 19]]]), start)  # [0, 19] is no roadmap edge
+    assert restored.stats["edges_restored"] == len(cut) and restored.complete
+    np.testing.assert_array_equal(planner.graph.edges, graph.edges)
+    np.testing.assert_array_equal(planner.graph.lengths, graph.lengths)
+    assert restored.start_value == pytest.approx(original.start_value, abs=1e-2)
+    assert policy_path(restored, start).vertices == policy_path(original, start).vertices
+    if solver == "sweep":
+        np.testing.assert_array_equal(restored.value, original.value)
+
+
+@pytest.mark.parametrize("solver", ["sweep", "ssipp"])
+def test_a_new_hospital_replans_for_it(solver):
+    spec = MissionSpec(hospital_vertex=2, full_tank_kg=60.0, fuel_level_kg=1.0)
+    planner = MissionPlanner(two_route_graph(), spec, solver=solver)
+    start = planner.problem.start_state(0)
+    planner.plan(start)
+    with pytest.raises(Exception, match="hospital_vertex 9"):
+        planner.set_hospital(9, start)
+    assert planner.spec.hospital_vertex == 2  # unchanged by the refused event
+    moved = planner.set_hospital(4, start)
+    assert planner.spec.hospital_vertex == 4 and moved.complete
+    exact = FuelSweepSolver().solve(MissionSSP(two_route_graph(), MissionSpec(hospital_vertex=4, full_tank_kg=60.0,
+                                                                              fuel_level_kg=1.0)), start)
+    assert moved.start_value == pytest.approx(exact.start_value, abs=1e-2)
+    assert policy_path(moved, start).vertices == (0, 3, 4)
+
+
+def _applicable(problem, sid):
+    from planners.ssp.explicit import buffers, expand_state
+
+    act, cost, ostart, osid, oprob = buffers(problem.max_actions)
+    n = expand_state(problem.kernel_model(), sid, act, cost, ostart, osid, oprob)
+    return set(act[:n].tolist())
+
+
+def test_the_ssipp_table_has_no_holes_and_agrees_with_the_sweep_where_ssipp_solved():
+    from planners.ssp.queries import vertex_actions
+
+    graph = random_geometric_graph(12, np.random.default_rng(8), extent_m=(6000.0, 6000.0), mean_degree=4)
+    spec = MissionSpec(hospital_vertex=11, victims=(Victim("a", 4), Victim("b", 6)), full_tank_kg=40.0,
+                       fuel_level_kg=2.0)
+    sweep = MissionPlanner(graph, spec)
+    ssipp = MissionPlanner(graph, spec, solver="ssipp", epsilon=1e-6)
+    start = sweep.problem.start_state(0)
+    exact, approx = sweep.plan(start), ssipp.plan(start)
+    assert approx.complete and approx.start_value == pytest.approx(exact.start_value, abs=1e-3)
+    problem = ssipp.problem
+    solved = ssipp._ssipp.memory.solved
+    compared = filled = 0
+    for level in range(problem.n_levels):
+        for cidx in range(problem.n_ceilings):
+            for flags in range(problem.n_flags):
+                acts, values = vertex_actions(ssipp, level, cidx, flags)
+                ref_acts, ref_values = vertex_actions(exact, level, cidx, flags)
+                sids = np.ravel_multi_index((np.full(problem.n_vertices, level), np.full(problem.n_vertices, cidx),
+                                             np.arange(problem.n_vertices), np.full(problem.n_vertices, flags)),
+                                            problem.shape)
+                goal = problem.goal[:, flags]
+                assert np.all(acts[goal] == -1) and np.all(values[goal] == 0.0)
+                for k in np.flatnonzero(~goal):
+                    assert acts[k] in _applicable(problem, int(sids[k]))  # a real action or give-up
+                on = solved[sids] & ~goal
+                np.testing.assert_array_equal(acts[on], ref_acts[on])
+                compared += int(on.sum())
+                holes = (approx.action[sids] < 0) & ~goal
+                filled += int(holes.sum())
+                # Greedy w.r.t. lower bounds: a lower bound on V* too.
+                assert np.all(values[holes] <= ref_values[holes] + 1e-6)
+                assert np.all(np.isfinite(values))
+    assert compared > 20 and filled > 100
+    # The table is read from the policy, not the planner's live memory.
+    np.testing.assert_array_equal(approx.table_values, approx.value)
+
+
+def test_the_hroc_table_has_no_holes_where_hroc_was_never_evaluated():
+    from planners.ssp.queries import vertex_actions
+
+    spec = MissionSpec(hospital_vertex=4, victims=(Victim("victim-2", 6),), full_tank_kg=40.0, fuel_level_kg=2.0)
+    planner = MissionPlanner(scenario3_graph(), spec, solver="ssipp-hroc")
+    start = planner.problem.start_state(0)
+    policy = planner.plan(start)
+    assert policy.complete and np.isnan(policy.value).any()  # h-roc is lazy: most states have no value
+    assert not np.isnan(policy.table_values).any()
+    exact = FuelSweepSolver().solve(planner.problem, start)
+    assert np.all(policy.table_values <= exact.value + 1e-6)  # still lower bounds
+    problem = planner.problem
+    for flags in range(problem.n_flags):
+        acts, _ = vertex_actions(policy, 10, 3, flags)
+        assert np.all((acts >= 0) | problem.goal[:, flags])

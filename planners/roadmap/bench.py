@@ -150,7 +150,8 @@ def run_mission_bench(options: MissionBenchOptions) -> dict:
     alt = roadmap.positions[:, 2]
     keys = ("ssp_states", "initial_s", "replan_edge_s", "ssipp_initial_s", "ssipp_heuristic", "ssipp_complete",
             "ssipp_replan_edge_s", "ssipp_replan_complete", "hroc_ms_per_state", "hroc_mean_s", "travel_mean_s",
-            "vstar_mean_s", "solver", "value_gap", "edges_cut")
+            "vstar_mean_s", "solver", "value_gap", "edges_cut", "replan_step_overhead_ms", "replan_step_base_ms",
+            "replan_step_contention_ms", "worker_replan_s")
     return {
         "bench": "mission",
         "terrain": terrain_label,

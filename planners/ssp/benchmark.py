@@ -14,6 +14,7 @@ from planners.ssp.replan import MissionPlanner, heuristic_factory
 from planners.ssp.ssipp import LabelledSSiPPSolver
 from planners.ssp.sweep import FuelSweepSolver
 from planners.ssp.synthetic import random_geometric_graph
+from planners.ssp.worker import MissionWorker
 
 
 def warm_up() -> float:
@@ -39,11 +40,71 @@ def _timed(fn, repeats: int):
     return float(np.median(times)), result
 
 
+def step_overhead_benchmark(graph: MissionGraph, spec: MissionSpec, start: MissionState | int, no_fly_edges, *,
+                            repeats: int = 21, solver: str = "sweep", budget_s: float = 10.0,
+                            step_gap_s: float = 0.001) -> dict:
+    """What a replan costs the decision step that receives it, with the worker threaded.
+
+    A step here is the mission part of a decision step: `latest()` and the rollout table of the
+    snapshot (`table_indices` + `vertex_actions` at the start's fuel, ceiling and flags). Each repeat
+    submits an event (alternately the zone's edges removed and restored) and keeps stepping, one step
+    every `step_gap_s` (the rest of a real step runs in compiled code without the GIL), until the new
+    version shows up. replan_step_overhead_ms: median over repeats of (the step that first reads the
+    new snapshot) - (the step right after it, same snapshot); replan_step_contention_ms: median over
+    repeats of the slowest step while the replan ran (GIL sharing with the worker) minus the median
+    step; worker_replan_s: the median replan time in the worker.
+    """
+    no_fly_edges = np.asarray(no_fly_edges, dtype=np.int64).reshape(-1, 2)
+    planner = MissionPlanner(graph, spec, solver=solver)
+    worker = MissionWorker(planner, start, budget_s=budget_s)
+    try:
+        worker.wait(1, timeout=max(60.0, 10 * budget_s))
+
+        def step():
+            t0 = time.perf_counter()
+            snap = worker.latest()
+            snap.vertex_actions(*snap.table_indices(start))
+            return time.perf_counter() - t0, snap.version
+
+        for _ in range(5):
+            step()  # warm
+        steady = float(np.median([step()[0] for _ in range(51)]))
+        overheads, contention, replans, steps_during = [], [], [], []
+        for r in range(max(1, repeats)):
+            if r % 2 == 0:
+                version = worker.remove_edges(no_fly_edges, start, "bench zone")
+            else:
+                version = worker.restore_edges(no_fly_edges, start)
+            during = []
+            while True:
+                seconds, seen = step()
+                if seen >= version:
+                    break
+                during.append(seconds)
+                worker.check()
+                time.sleep(step_gap_s)
+            after, _ = step()
+            overheads.append(seconds - after)
+            contention.append(max(during) - steady if during else 0.0)
+            steps_during.append(len(during))
+            replans.append(worker.latest().replan_s)
+        worker.check()
+    finally:
+        worker.close()
+    return {"replan_step_overhead_ms": 1e3 * float(np.median(overheads)),
+            "replan_step_base_ms": 1e3 * steady,
+            "replan_step_contention_ms": 1e3 * float(np.median(contention)),
+            "replan_step_steps_during": float(np.median(steps_during)),
+            "worker_replan_s": float(np.median(replans)),
+            "worker_solver": solver}
+
+
 def mission_benchmark(graph: MissionGraph, spec: MissionSpec, start: MissionState | int | None = None, *,
                       no_fly_edges=None, new_victim: Victim | None = None, victim_state: MissionState | None = None,
                       victim_after_steps: int = 3, ssipp_heuristics: tuple[str, ...] = ("travel", "max", "hroc"),
                       ssipp_depth: int = 2, ssipp_budget_s: float = 60.0, hroc_samples: int = 100,
-                      repeats: int = 3, measure_fresh_replan: bool = True, seed: int = 0) -> dict:
+                      repeats: int = 3, measure_fresh_replan: bool = True, measure_step_overhead: bool = True,
+                      seed: int = 0) -> dict:
     """Measure the mission planner on `graph`.
 
     start: the initial state (default: vertex 0 with the spec's full tank and initial ceiling).
@@ -53,7 +114,8 @@ def mission_benchmark(graph: MissionGraph, spec: MissionSpec, start: MissionStat
     hospital among the non-victim vertices, announced after `victim_after_steps` most-likely steps).
     SSiPP is run with each heuristic in `ssipp_heuristics` (budget `ssipp_budget_s` each); the
     fastest to a complete policy is "its best heuristic". measure_fresh_replan: also time the edge
-    replan of SSiPP without its old values (to show what the reuse buys).
+    replan of SSiPP without its old values (to show what the reuse buys). measure_step_overhead: the
+    threaded worker's cost to the decision step (`step_overhead_benchmark`, on the same cut).
     """
     rng = np.random.default_rng(seed)
     compile_s = warm_up()
@@ -80,6 +142,7 @@ def mission_benchmark(graph: MissionGraph, spec: MissionSpec, start: MissionStat
         return time.perf_counter() - t0
 
     replan_edge_s = float(np.median([replan_edges() for _ in range(max(1, repeats))]))
+    step_overhead = (step_overhead_benchmark(graph, spec, s0, no_fly_edges) if measure_step_overhead else {})
 
     if victim_state is None:
         mid = path.states[min(victim_after_steps, len(path.states) - 1)]
@@ -173,4 +236,5 @@ def mission_benchmark(graph: MissionGraph, spec: MissionSpec, start: MissionStat
         "solver": faster,
         "value_gap": ssipp_runs[best]["value_gap"],
         "compile_s": compile_s,
+        **step_overhead,
     }

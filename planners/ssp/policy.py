@@ -18,6 +18,9 @@ class Policy:
     complete: True when the solver finished within its budget (the exact sweep: every state up to
     the start's fuel level is optimal; SSiPP: the start state is labelled solved). An incomplete
     policy is still usable where `action >= 0`: it is the best the solver had when time ran out.
+    table_values: values for every state (no NaN) that `queries.vertex_actions` uses to fill in a
+    greedy action where `action` has none (SSiPP: its values, admissible lower bounds, with the
+    travel-time bound where a lazy heuristic was never evaluated); None: `value` is used.
     """
 
     problem: MissionSSP
@@ -27,6 +30,7 @@ class Policy:
     complete: bool
     solver: str
     stats: dict = field(default_factory=dict)
+    table_values: np.ndarray | None = None
 
     @property
     def start_value(self) -> float:

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planners.ssp.explicit import buffers, expand_state
+from planners.ssp.explicit import buffers, expand_state, greedy_actions
 from planners.ssp.model import MissionSSP, MissionState
 from planners.ssp.policy import Policy
 
@@ -44,6 +44,58 @@ def best_action(policy: Policy, state: MissionState | int) -> MissionAction:
     problem = policy.problem
     sid = problem.encode(state)
     return describe_action(problem, int(policy.action[sid]), sid, float(policy.value[sid]))
+
+
+def table_indices(problem: MissionSSP, state: MissionState | int) -> tuple[int, int, int]:
+    """(fuel level, ceiling index, flags) of a state in `problem`'s terms: the key of
+    `vertex_actions`. Compute it with the problem of the snapshot you tabulate (a new victim changes
+    the flags' layout)."""
+    level, ceiling, _, flags = problem.components(problem.encode(state))
+    return int(level), int(ceiling), int(flags)
+
+
+def vertex_actions(source, level: int, ceiling_index: int, flags: int) -> tuple[np.ndarray, np.ndarray]:
+    """The policy tabulated over every vertex at one (fuel level, ceiling index, flags): what the
+    rollouts' table needs. `source` is a `Policy`, or anything with a `.policy` (a `MissionPlanner`,
+    a `worker.PolicySnapshot`).
+
+    Returns (actions int64[V], values float64[V]) for the states
+    `np.ravel_multi_index((level, ceiling_index, v, flags), problem.shape)`, v = 0..V-1; an action
+    a < n_moves moves along edge a (to `problem.edge_target[a]`), n_moves <= a < giveup_action
+    picks up victim a - n_moves, a == giveup_action gives up; -1 only at goal states (value 0).
+    Where the policy has no action (SSiPP's trials never reached the state) the entry is the greedy
+    action w.r.t. the policy's `table_values` (SSiPP's values: admissible lower bounds, the heuristic
+    where unvisited) and its Q-value, so the table has no holes; if even that is undefined, give-up
+    at the dead-end cost. Nothing is written into the policy.
+    """
+    policy = source if isinstance(source, Policy) else getattr(source, "policy", None)
+    if policy is None:
+        raise ValueError("vertex_actions: no policy yet (plan first)")
+    problem = policy.problem
+    n_levels, n_ceilings, n_vertices, n_flags = problem.shape
+    level, ceiling_index, flags = int(level), int(ceiling_index), int(flags)
+    if not (0 <= level < n_levels and 0 <= ceiling_index < n_ceilings and 0 <= flags < n_flags):
+        raise ValueError(f"vertex_actions: (level, ceiling index, flags) = {(level, ceiling_index, flags)} is "
+                         f"outside the problem's {(n_levels, n_ceilings, n_flags)}")
+    first = (level * n_ceilings + ceiling_index) * n_vertices * n_flags + flags
+    sids = np.arange(first, first + n_vertices * n_flags, n_flags, dtype=np.int64)
+    actions = policy.action[sids].astype(np.int64)
+    values = policy.value[sids].astype(np.float64)
+    goal = problem.goal[:, flags]
+    holes = np.flatnonzero((actions < 0) & ~goal)
+    if holes.size:
+        table = policy.value if policy.table_values is None else policy.table_values
+        fill_a = np.empty(holes.size, np.int64)
+        fill_v = np.empty(holes.size, np.float64)
+        greedy_actions(problem.kernel_model(), sids[holes], table, problem.max_actions, fill_a, fill_v)
+        undefined = fill_a < 0
+        fill_a[undefined] = problem.giveup_action
+        fill_v[undefined] = problem.spec.dead_end_cost_s
+        actions[holes] = fill_a
+        values[holes] = fill_v
+    actions[goal] = -1
+    values[goal] = 0.0
+    return actions, values
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,15 @@ Events and what stays valid:
   from its heuristic. The sweep re-sweeps.
 - a ceiling report: only the initial state changes. The sweep's policy already covers every
   ceiling; SSiPP keeps its values and labels and continues from the new state.
+- edges restored (a no-fly zone removed: its edges come back) and a new hospital: costs can fall,
+  so old values are no longer lower bounds; every solver replans from scratch (SSiPP from its
+  heuristic).
 Every call takes a time budget; a solver that runs out returns its best policy flagged incomplete.
+
+Solvers (`MISSION_SOLVERS`): "sweep" (exact, the default), "ssipp" (Labelled SSiPP with the cheap
+travel-time heuristic unless `heuristic` says otherwise) and "ssipp-hroc" (Labelled SSiPP with h-roc,
+the paper's solver). SSiPP policies also carry `table_values` (see `Policy`), so a rollout table over
+every vertex (`queries.vertex_actions`) has no holes where SSiPP's trials never went.
 """
 from __future__ import annotations
 
@@ -36,7 +44,9 @@ HEURISTICS = {
     "hroc": HRocHeuristic,
     "max": lambda problem: MaxHeuristic(TravelTimeHeuristic(problem), HRocHeuristic(problem)),
 }
-SOLVERS = ("sweep", "ssipp")
+MISSION_SOLVERS = ("sweep", "ssipp", "ssipp-hroc")
+SOLVERS = MISSION_SOLVERS  # the old name
+_SOLVER_HEURISTIC = {"ssipp": "travel", "ssipp-hroc": "hroc"}
 
 
 def heuristic_factory(name: str):
@@ -47,28 +57,69 @@ def heuristic_factory(name: str):
 
 
 class MissionPlanner:
-    """Owns the roadmap, the mission spec, the compiled SSP and the latest policy."""
+    """Owns the roadmap, the mission spec, the compiled SSP and the latest policy.
 
-    def __init__(self, graph: MissionGraph, spec: MissionSpec, solver: str = "sweep", heuristic: str = "travel",
-                 ssipp_depth: int = 2, epsilon: float = 1e-3, seed: int = 0):
-        if solver not in SOLVERS:
-            raise ValueError(f"unknown mission solver {solver!r}; choose from {SOLVERS}")
+    solver: one of `MISSION_SOLVERS`. heuristic: SSiPP's heuristic (a `HEURISTICS` name; default
+    "travel" for "ssipp", and "ssipp-hroc" means h-roc). ssipp_depth: SSiPP's short-sighted depth
+    (default 2 with the travel heuristic, 1 with the expensive ones, as the benchmark found best).
+    `base_graph` is the roadmap as given: `restore_edges` can only bring back its edges.
+    """
+
+    def __init__(self, graph: MissionGraph, spec: MissionSpec, solver: str = "sweep", heuristic: str | None = None,
+                 ssipp_depth: int | None = None, epsilon: float = 1e-3, seed: int = 0):
+        if solver not in MISSION_SOLVERS:
+            raise ValueError(f"unknown mission solver {solver!r}; choose from {', '.join(MISSION_SOLVERS)}")
+        if solver == "ssipp-hroc" and heuristic not in (None, "hroc"):
+            raise ValueError(f"mission solver 'ssipp-hroc' uses the h-roc heuristic, not {heuristic!r}")
+        self.base_graph = graph
+        self._present = np.ones(graph.n_edges, dtype=bool)  # which of base_graph's edges are in `graph`
         self.graph = graph
         self.spec = spec
         self.problem = MissionSSP(graph, spec)
         self.solver_name = solver
         self._sweep = FuelSweepSolver()
-        self._ssipp = LabelledSSiPPSolver(heuristic_factory(heuristic), depth=ssipp_depth, epsilon=epsilon,
-                                          seed=seed) if solver == "ssipp" else None
+        self._ssipp = None
+        self._fill_table: tuple[MissionSSP, np.ndarray] | None = None
+        if solver != "sweep":
+            heuristic = heuristic or _SOLVER_HEURISTIC[solver]
+            factory = heuristic_factory(heuristic)
+            depth = (2 if heuristic == "travel" else 1) if ssipp_depth is None else int(ssipp_depth)
+            self._ssipp = LabelledSSiPPSolver(factory, depth=depth, epsilon=epsilon, seed=seed)
+        self.heuristic_name = heuristic if solver != "sweep" else None
         self.policy: Policy | None = None
 
     def _solve(self, state: MissionState | int, budget_s: float, event: str, t0: float) -> Policy:
         remaining = max(0.0, budget_s - (time.perf_counter() - t0))
         solver = self._sweep if self._ssipp is None else self._ssipp
         policy = solver.solve(self.problem, state, remaining)
+        if self._ssipp is not None:
+            policy.table_values = self._table_values(policy)
         policy.stats.update({"event": event, "replan_seconds": time.perf_counter() - t0})
         self.policy = policy
         return policy
+
+    def _table_values(self, policy: Policy) -> np.ndarray:
+        """SSiPP's values (its memory at the end of the solve: admissible lower bounds, the heuristic
+        where no trial went) completed where a lazy heuristic (h-roc) was never evaluated by the cheap
+        travel-time bound, which is admissible too; the greedy fill of `vertex_actions` reads them."""
+        values = policy.value  # already a copy of SSiPP's memory
+        missing = np.isnan(values)
+        if not missing.any():
+            return values
+        if self._fill_table is None or self._fill_table[0] is not self.problem:
+            self._fill_table = (self.problem, TravelTimeHeuristic(self.problem).table())
+        filled = values.copy()
+        filled[missing] = self._fill_table[1][missing]
+        return filled
+
+    def _set_edges(self, present: np.ndarray) -> int:
+        """Make `graph` the base graph's edges where `present`; returns the change in edge count."""
+        before = self.graph.n_edges
+        self._present = present
+        base = self.base_graph
+        self.graph = MissionGraph(base.positions, base.edges[present], base.lengths[present])
+        self.problem = MissionSSP(self.graph, self.spec)
+        return self.graph.n_edges - before
 
     def plan(self, state: MissionState | int, budget_s: float = math.inf) -> Policy:
         return self._solve(state, budget_s, "plan", time.perf_counter())
@@ -77,22 +128,50 @@ class MissionPlanner:
         """Remove undirected edges (e.g. all crossing a new no-fly zone) and replan from `state`."""
         t0 = time.perf_counter()
         sid = self.problem.encode(state)
-        before = self.graph.n_edges
-        self.graph = self.graph.without_edges(pairs)
-        self.problem = MissionSSP(self.graph, self.spec)
+        index = self.base_graph.edge_indices(pairs)
+        present = self._present.copy()
+        present[index[index >= 0]] = False
+        removed = -self._set_edges(present)
         if self._ssipp is not None and self._ssipp.memory is not None:
             # Same state space, costs can only rise: old values stay admissible lower bounds.
             self._ssipp.reset(self.problem, initial_values=self._ssipp.memory.values)
         policy = self._solve(sid, budget_s, "edges-removed", t0)
-        policy.stats["edges_removed"] = before - self.graph.n_edges
+        policy.stats["edges_removed"] = removed
         return policy
+
+    def restore_edges(self, pairs, state: MissionState | int, budget_s: float = math.inf) -> Policy:
+        """Bring back removed edges of `base_graph` (e.g. those of a no-fly zone that was lifted; pairs
+        that are not base edges, or are present, are ignored) and replan from scratch from `state`:
+        costs can fall, so old values are no longer lower bounds."""
+        t0 = time.perf_counter()
+        sid = self.problem.encode(state)
+        index = self.base_graph.edge_indices(pairs)
+        present = self._present.copy()
+        present[index[index >= 0]] = True
+        restored = self._set_edges(present)
+        if self._ssipp is not None:
+            self._ssipp.reset(self.problem)
+        policy = self._solve(sid, budget_s, "edges-restored", t0)
+        policy.stats["edges_restored"] = restored
+        return policy
+
+    def set_hospital(self, vertex: int, state: MissionState, budget_s: float = math.inf) -> Policy:
+        """A new hospital (goal) vertex: a new spec and problem, replanned from scratch from `state`."""
+        t0 = time.perf_counter()
+        spec = replace(self.spec, hospital_vertex=int(vertex))
+        problem = MissionSSP(self.graph, spec)  # validates the vertex before anything changes
+        self.spec, self.problem = spec, problem
+        if self._ssipp is not None:
+            self._ssipp.reset(self.problem)
+        return self._solve(state, budget_s, "hospital-changed", t0)
 
     def add_victim(self, victim: Victim, state: MissionState, budget_s: float = math.inf) -> Policy:
         """Announce a victim; `state` is the current state (the newcomer is not attempted)."""
         t0 = time.perf_counter()
         old_problem = self.problem
-        self.spec = self.spec.with_victim(victim)
-        self.problem = MissionSSP(self.graph, self.spec)
+        spec = self.spec.with_victim(victim)
+        problem = MissionSSP(self.graph, spec)  # validates the victim before anything changes
+        self.spec, self.problem = spec, problem
         state = replace(state, attempted=frozenset(state.attempted) - {victim.victim_id})
         if self._ssipp is not None:
             seed_values = None
@@ -111,7 +190,7 @@ class MissionPlanner:
                 and self.problem.components(sid)[0] < policy.stats.get("levels_solved", 0)):
             # The sweep's policy is optimal for every ceiling at this fuel: nothing to compute.
             self.policy = Policy(problem=policy.problem, value=policy.value, action=policy.action, start=sid,
-                                 complete=True, solver=policy.solver,
+                                 complete=True, solver=policy.solver, table_values=policy.table_values,
                                  stats={**policy.stats, "event": "ceiling-report",
                                         "replan_seconds": time.perf_counter() - t0, "reused": True})
             return self.policy
