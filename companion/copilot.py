@@ -41,6 +41,7 @@ from companion.telemetry import Observation, StepObserver
 from planners.belief import SIRBelief
 from planners.heli.agent import MissionAgent, MissionStatus
 from planners.heli.mission import MissionOptions
+from planners.heli.online import PlannerThreadError
 from scenarios.helicopter import ALT, CEILING, FUEL, SPEED, Action, make_state
 from scenarios.no_fly import ZoneSet
 
@@ -64,6 +65,7 @@ class CopilotStats:
     takeoffs: int = 0
     reboots: int = 0
     outside_map_steps: int = 0
+    fallback_errors: int = 0       # exceptions inside the fault path itself (the advice fell back to HOLD)
     pickups: list = field(default_factory=list)
     planning_ms: list = field(default_factory=list)
     episodes: list = field(default_factory=list)
@@ -236,11 +238,29 @@ class Copilot:
         except Exception as exc:  # never silent: warn, advise from the last good plan, plan afresh next step
             self.stats.faults += 1
             self.link.health.report_fault(repr(exc))
-            self._warn(f"planner fault at k{k}: {type(exc).__name__}")
+            if isinstance(exc, PlannerThreadError):
+                self._warn(f"planner fault at k{k}: {exc.thread} {type(exc.original).__name__}")
+                self._recover_belief(exc, obs)
+            else:
+                self._warn(f"planner fault at k{k}: {type(exc).__name__}")
             self.stats.warnings.append(traceback.format_exc(limit=4))
             advice = self._fallback(obs)
         self._publish(advice)
         self.write_summary()
+
+    def _recover_belief(self, exc: PlannerThreadError, obs: Observation) -> None:
+        """A worker thread failed while the step executed: after the belief thread the particles may be
+        half propagated (the filter restarts at the observation); after the policy thread the belief
+        is sound and takes the observation (the tree is dropped by the fallback)."""
+        if self.belief is None:
+            return
+        try:
+            if exc.thread == "belief":
+                self._reset_belief_at(obs, speed=obs.ground_speed_mps)
+            else:
+                self.belief.update(obs.vector)
+        except Exception:  # noqa: BLE001 - counted: the fallback still advises from what there is
+            self.stats.fallback_errors += 1
 
     def _return_to_map(self, obs: Observation) -> Advice:
         """Beyond the mission map there is no terrain to plan over: turn toward the hospital (flagged
@@ -271,6 +291,8 @@ class Copilot:
         step, kind, what = self.executing
         self.executing = None
         gap = obs.step - step
+        if gap > 1:
+            self.stats.gaps += 1     # observations were missed: the pilot kept the last advice over the gap
         if kind == "land":
             landed = self.observer.on_ground_at(obs.step)
             if landed is None:   # no landed state reported: down and still, where the land was advised
@@ -284,12 +306,17 @@ class Copilot:
                 self.on_ground = True
                 self._reset_belief_at(obs, speed=0.0)
                 return
-            # The pilot did not land (or the landing did not take): the belief steps with a hover.
-            self.belief.propagate(int(Action.HOLD))
+            # The pilot did not land (or the landing did not take): the belief steps with a hover
+            # (a landing is not propagated while it executes), over every step of a gap.
+            for _ in range(max(gap, 1)):
+                self.belief.propagate(int(Action.HOLD))
             self.belief.update(obs.vector)
             self.agent.reset_planner()
             return
         if kind == "takeoff":
+            # The take-off's first step was propagated when it was advised; a gap's other steps climb on.
+            for _ in range(gap - 1):
+                self.belief.propagate(int(Action.CLIMB))
             self.belief.update(obs.vector)
             self.agent.reset_planner()
             return
@@ -303,10 +330,11 @@ class Copilot:
         if gap == 1:
             self.last_timing = self.agent.observe(obs.vector, stop_now=not self.config.lockstep)
             return
-        # Observations were missed: the pilot kept the last advice over the gap.
-        self.stats.gaps += 1
+        # Observations were missed: the pilot kept the last advice over the gap. The belief thread has
+        # already propagated the step in flight (k + 1 steps in all if it were propagated k more).
+        done = what.planner.finish_abandoned()
         self.agent.abandon_step()
-        for _ in range(max(gap, 1)):
+        for _ in range(gap - done):
             self.belief.propagate(int(what.action))
         self.belief.update(obs.vector)
         self.agent.reset_planner()
@@ -497,7 +525,9 @@ class Copilot:
                     mission_kind, target = self.last_good.mission_kind, self.last_good.target
             if self.agent is not None:
                 self.agent.reset_planner()
-        except Exception:
+        except Exception as exc:  # noqa: BLE001 - the fault path must advise; counted and kept
+            self.stats.fallback_errors += 1
+            self.stats.warnings.append(f"fallback failed: {exc!r}")
             action = Action.HOLD
         if action == Action.LAND:
             action = Action.HOLD
@@ -534,7 +564,7 @@ class Copilot:
                            "region": o.region_mode, "deviation_model": o.belief.deviation_prob},
                 "advice_sent": s.advice_sent, "steps_observed": s.steps_observed, "gaps": s.gaps, "faults": s.faults,
                 "replans": s.replans, "takeoffs": s.takeoffs, "reboots": s.reboots,
-                "outside_map_steps": s.outside_map_steps, "pickups": s.pickups,
+                "outside_map_steps": s.outside_map_steps, "fallback_errors": s.fallback_errors, "pickups": s.pickups,
                 "mean_planning_ms": mean(s.planning_ms), "mean_episodes_per_step": mean(s.episodes),
                 "mean_belief_update_ms": mean(s.update_ms), "telemetry_rejected": dict(self.observer.state.rejected),
                 "interval_results": {str(k): v for k, v in self.link.interval_results.items()},

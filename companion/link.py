@@ -110,12 +110,20 @@ class Health:
     def __init__(self) -> None:
         self.last_tick = time.monotonic()
         self.fault: str | None = None
+        # Faults reported so far: a heartbeat after a new one says CRITICAL even when the next good
+        # step has already cleared the fault (a fault never goes unannounced).
+        self.faults_reported = 0
+        self.on_fault = None            # the link's hook: a heartbeat at once when a fault is reported
 
     def tick(self) -> None:
         self.last_tick = time.monotonic()
 
     def report_fault(self, text: str | None) -> None:
         self.fault = text
+        if text is not None:
+            self.faults_reported += 1
+            if self.on_fault is not None:
+                self.on_fault()
 
 
 class CompanionLink:
@@ -138,6 +146,8 @@ class CompanionLink:
         self.router.add(self._wake)
         self.inbox = MissionInbox(self.router.mav, self.router.send, world, config.timing, log=self._log)
         self.health = Health()
+        self.health.on_fault = self._heartbeat_now
+        self._faults_announced = 0
         self.incoming: queue.SimpleQueue = queue.SimpleQueue()
         self._outgoing: queue.SimpleQueue = queue.SimpleQueue()
         self.autopilot: tuple[int, int] | None = None
@@ -255,10 +265,18 @@ class CompanionLink:
         elif reply is not None:
             self.router.send(reply)
 
+    def _heartbeat_now(self) -> None:
+        """From any thread: the next iteration of the link thread sends a heartbeat."""
+        self._next_heartbeat = 0.0
+        self._wake.poke()
+
     def _heartbeat(self) -> None:
         h = self.health
         stalled = time.monotonic() - h.last_tick > self.config.stall_s
-        status = MAV_STATE_CRITICAL if (h.fault or stalled) else MAV_STATE_ACTIVE
+        reported = h.faults_reported
+        unannounced = reported != self._faults_announced
+        self._faults_announced = reported
+        status = MAV_STATE_CRITICAL if (h.fault or unannounced or stalled) else MAV_STATE_ACTIVE
         self.router.send(self.router.mav.heartbeat_encode(MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0,
                                                           status))
         self.stats["heartbeats"] += 1

@@ -15,7 +15,9 @@ from planners.heli.mission import MissionOptions
 from sm2p_dialect.mission_protocol import MISSION, RALLY, PlanUploader
 from sm2p_dialect.plan_items import rally_items, victim_items
 
-FAST_PLANNING = MissionOptions(budget_s=None, budget_episodes=24, belief=BeliefConfig(num_particles=300))
+# The straight-line guide: these tests are about the companion at message level, not the mission guide.
+FAST_PLANNING = MissionOptions(budget_s=None, budget_episodes=24, belief=BeliefConfig(num_particles=300),
+                               guide_kind="straight")
 
 
 @contextlib.contextmanager

@@ -79,12 +79,13 @@ def test_a_victim_at_sea_is_refused_and_the_old_plan_kept(tmp_path, w1):
             assert up.result == 11                               # MAV_MISSION_INVALID_PARAM5_X
             up = ap.upload(MISSION, victim_items([(v.lat, v.lon, v.elevation), (10.0, 10.0, 0.0)]))
             assert up.result == 11
-            ap.pump(0.3)
+            ap.pump(0.5)
             texts = [m.text for m in ap.received if m.get_type() == "STATUSTEXT"]
         finally:
             ap.close()
+    assert any("upload refused" in t for t in texts), texts
     assert session.link.inbox.receiver.stats["uploads_rejected"] == 2
-    assert any("upload refused" in t for t in texts) or session.copilot.stats.warnings
+    assert any("upload refused" in w for w in session.copilot.stats.warnings)
 
 
 def test_bad_telemetry_is_rejected_and_named(tmp_path, w1):
@@ -160,18 +161,103 @@ def test_a_planner_fault_keeps_the_heartbeat_and_advises_from_the_last_plan(tmp_
     texts = [m.text for m in ap.received if m.get_type() == "STATUSTEXT"]
     assert any("planner fault at k1" in t for t in texts)
     beats = [m for m in ap.received if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 191]
+    assert 5 in [b.system_status for b in beats]                    # CRITICAL: the fault was announced
     assert beats and beats[-1].system_status == 4                   # ACTIVE again after the good step
     assert session.copilot.stats.faults == 1
 
 
-def test_missed_observations_step_the_belief_over_the_gap(tmp_path, w1):
+def _thread_fault(tmp_path, w, monkeypatch, method: str):
+    """Fly 3 steps with `OnlinePlanner.<method>` (a worker thread's body) raising once, during step 0's
+    action: what the autopilot receives."""
+    from planners.heli.online import OnlinePlanner
+
+    real = getattr(OnlinePlanner, method)
+    calls = {"n": 0}
+
+    def flaky(self, *args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 1:
+            raise ZeroDivisionError("injected")
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(OnlinePlanner, method, flaky)
+    with running_companion(tmp_path, w) as (session, port):
+        ap = FakeAutopilot(port, w)
+        try:
+            ap.ready()
+            got = ap.fly_straight(3)
+            ap.pump(1.2)
+        finally:
+            ap.close()
+    assert calls["n"] >= 2
+    return session, got, ap.received
+
+
+@pytest.mark.parametrize("method, thread", [("_propagate", "belief"), ("_improve", "policy")])
+def test_an_error_in_a_planner_thread_is_a_fault_the_user_sees(tmp_path, w1, monkeypatch, method, thread):
+    """The belief or policy thread raises while step 0's action executes: step 1 is not advised from a
+    half-updated tree or an unpropagated belief but reported as a fault -- STATUSTEXT, a CRITICAL
+    heartbeat, the last good plan flagged STALE -- and step 2 plans afresh."""
+    session, got, received = _thread_fault(tmp_path, w1, monkeypatch, method)
+    assert [a.step for a in got if a.flags & 2] == [1]
+    assert got[1].suggested_action != int(Action.LAND)
+    texts = [m.text for m in received if m.get_type() == "STATUSTEXT"]
+    assert any(f"planner fault at k1: {thread}" in t for t in texts), texts
+    beats = [m.system_status for m in received if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 191]
+    assert 5 in beats and beats[-1] == 4
+    assert session.copilot.stats.faults == 1
+    # The step after the fault advises from a belief that took the observation (not a stale prior).
+    lat = w1.frame.to_geodetic(*_start(w1)[:2])[0]
+    assert abs(got[1].mean_lat * 1e-7 - float(lat)) < 0.02
+
+
+def _belief_events(monkeypatch):
+    """Every propagate (with its action) and update of any SIRBelief, in order, and the copilot's
+    `_finish_previous` calls (with the observation's step)."""
+    from companion.copilot import Copilot
+    from planners.belief import SIRBelief
+
+    events = []
+    real_propagate, real_update, real_finish = SIRBelief.propagate, SIRBelief.update, Copilot._finish_previous
+
+    def propagate(self, action, rng=None):
+        events.append(("p", int(action)))
+        return real_propagate(self, action, rng)
+
+    def update(self, observation):
+        events.append(("u",))
+        return real_update(self, observation)
+
+    def finish(self, obs):
+        events.append(("finish", obs.step))
+        return real_finish(self, obs)
+
+    monkeypatch.setattr(SIRBelief, "propagate", propagate)
+    monkeypatch.setattr(SIRBelief, "update", update)
+    monkeypatch.setattr(Copilot, "_finish_previous", finish)
+    return events
+
+
+def _propagations_until_update(events, after):
+    """The actions propagated from event index `after` up to the next update."""
+    out = []
+    for e in events[after:]:
+        if e[0] == "u":
+            return out
+        if e[0] == "p":
+            out.append(e[1])
+    raise AssertionError(f"no update after event {after}: {events}")
+
+
+def test_missed_observations_step_the_belief_over_the_gap(tmp_path, w1, monkeypatch):
     n, e, alt, yaw = _start(w1)
+    events = _belief_events(monkeypatch)
     with running_companion(tmp_path, w1) as (session, port):
         ap = FakeAutopilot(port, w1)
         try:
             ap.ready()
             ap.position(0, n, e, alt, yaw)
-            ap.wait("SM2P_ADVICE", where=lambda m: m.step == 0)
+            first = ap.wait("SM2P_ADVICE", where=lambda m: m.step == 0)
             ap.position(3, n, e, alt, yaw)                           # steps 1 and 2 never arrived
             a = ap.wait("SM2P_ADVICE", where=lambda m: m.step == 3)
         finally:
@@ -179,6 +265,9 @@ def test_missed_observations_step_the_belief_over_the_gap(tmp_path, w1):
     assert session.copilot.stats.gaps == 1
     assert not a.flags & 2 and session.copilot.stats.faults == 0     # re-planned, not a fallback
     assert math.isfinite(a.expected_value)
+    # Steps 0, 1 and 2 were flown with step 0's advice: three propagations before o_3 (the belief
+    # thread's one for the step in flight, two for the gap), not four.
+    assert _propagations_until_update(events, 0) == [first.suggested_action] * 3
 
 
 def test_commands_to_the_companion_are_acknowledged(tmp_path, w1):
@@ -231,6 +320,34 @@ def test_a_pick_up_then_the_take_off(tmp_path, w1):
     assert session.copilot.stats.pickups == [{"step": 0, "victim": "Victim #1"}]
     texts = [m.text for m in ap.received if m.get_type() == "STATUSTEXT"]
     assert any("Pick-up: Victim #1 on board" in t for t in texts)
+
+
+def test_a_gap_after_the_take_off_advice_climbs_over_every_missed_step(tmp_path, w1, monkeypatch):
+    """CLIMB advised on the ground at step 1, the next observation at step 4: the belief climbs three
+    steps (the take-off's own and the gap's two), not one."""
+    z = w1.landing_zones.zone_for(w1.victims[0].north, w1.victims[0].east)
+    tn, te = z.touchdown_ne
+    ground = float(w1.terrain.surface(tn, te))
+    events = _belief_events(monkeypatch)
+    with running_companion(tmp_path, w1) as (session, port):
+        ap = FakeAutopilot(port, w1)
+        try:
+            ap.ready()
+            ap.position(0, tn, te, ground + 20.0, 0.0)
+            ap.mav.extended_sys_state_send(0, 2)                     # in the air
+            land = ap.wait("SM2P_ADVICE", where=lambda m: m.step == 0)
+            ap.position(1, tn, te, ground, 0.0)
+            ap.mav.extended_sys_state_send(0, 1)                     # on the ground
+            climb = ap.wait("SM2P_ADVICE", where=lambda m: m.step == 1)
+            ap.position(4, tn, te, ground + 90.0, 0.0)               # steps 2 and 3 lost
+            ap.mav.extended_sys_state_send(0, 2)
+            ap.wait("SM2P_ADVICE", where=lambda m: m.step == 4)
+        finally:
+            ap.close()
+    assert land.suggested_action == int(Action.LAND) and climb.suggested_action == int(Action.CLIMB)
+    assert session.copilot.stats.gaps == 1 and session.copilot.stats.faults == 0
+    start = events.index(("finish", 1))
+    assert _propagations_until_update(events, start) == [int(Action.CLIMB)] * 3
 
 
 def test_an_autopilot_reboot_starts_a_new_flight(tmp_path, w1):

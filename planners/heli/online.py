@@ -56,6 +56,17 @@ class OnlineConfig:
     land_check_particles: int = 300   # landing problem: particles for the unbiased "go on" estimate
 
 
+class PlannerThreadError(RuntimeError):
+    """An exception inside the belief or the policy thread, raised in the decision loop by `end()` or
+    `finish_abandoned()`: the step's belief or tree is not to be trusted. `thread` is "belief" or
+    "policy"; `original` the exception itself."""
+
+    def __init__(self, thread: str, original: BaseException) -> None:
+        super().__init__(f"{thread} thread: {type(original).__name__}: {original}")
+        self.thread = thread
+        self.original = original
+
+
 @dataclass
 class StepTiming:
     propagate_ms: float = 0.0         # belief thread
@@ -88,6 +99,10 @@ class OnlinePlanner:
         self._stop = threading.Event()
         self._action: int | None = None
         self._timing = StepTiming()
+        self._errors: list[PlannerThreadError] = []
+        # Steps the belief thread has propagated the filter for the executing action (0 or 1): a step
+        # abandoned without its observation (a telemetry gap) has already moved the belief this far.
+        self.steps_propagated = 0
 
     # ----- planning without an executing action (first step, after a switch or an event) -------
     def plan(self, budget: Budget) -> int:
@@ -146,16 +161,37 @@ class OnlinePlanner:
         self._action = int(action)
         self._stop.clear()
         self._timing = StepTiming()
+        self._errors = []
+        self.steps_propagated = 0
         env_action = int(self.problem.action_ids[self._action])
-        belief_thread = threading.Thread(target=self._propagate, args=(env_action,), name="belief-propagate")
-        policy_thread = threading.Thread(target=self._improve, args=(self._action, budget), name="abt-improve")
+        belief_thread = threading.Thread(target=self._guarded, args=("belief", self._propagate, env_action),
+                                         name="belief-propagate")
+        policy_thread = threading.Thread(target=self._guarded, args=("policy", self._improve, self._action, budget),
+                                         name="abt-improve")
         self._threads = [belief_thread, policy_thread]
         for t in self._threads:
             t.start()
 
+    def _guarded(self, thread: str, work, *args) -> None:
+        """A worker thread's body: an exception is kept for the decision loop (and stops the other
+        worker early) instead of dying with the thread."""
+        try:
+            work(*args)
+        except BaseException as exc:  # noqa: BLE001 - handed to the decision loop, never lost
+            self._errors.append(PlannerThreadError(thread, exc))
+            self._stop.set()
+
+    def _raise_thread_errors(self) -> None:
+        if self._errors:
+            first = self._errors[0]
+            self._errors = []
+            self._action = None
+            raise first from first.original
+
     def _propagate(self, env_action: int) -> None:
         t0 = time.perf_counter()
         self.belief.propagate(env_action)
+        self.steps_propagated = 1
         self._timing.propagate_ms = 1e3 * (time.perf_counter() - t0)
 
     def _improve(self, first_action: int, budget: Budget) -> None:
@@ -190,6 +226,7 @@ class OnlinePlanner:
         for t in self._threads:
             t.join()
         self._threads = []
+        self._raise_thread_errors()      # a failed worker: neither its belief nor its tree is used
         timing = self._timing
         t0 = time.perf_counter()
         timing.belief_info = self.belief.update(observation)
@@ -238,6 +275,15 @@ class OnlinePlanner:
         """A no-fly zone appeared: repair the affected episodes (ABT's history correction)."""
         self.problem.refresh_zones()
         return self.abt.apply_change(change)
+
+    def finish_abandoned(self) -> int:
+        """The executing step ended without its observation (a telemetry gap): stop and join the
+        workers; the steps the belief has already been propagated for it (0 or 1). A worker's
+        exception is raised here (PlannerThreadError), as in `end()`."""
+        self.close()
+        self._raise_thread_errors()
+        self._action = None
+        return self.steps_propagated
 
     def close(self) -> None:
         if self._threads:
