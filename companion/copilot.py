@@ -67,6 +67,7 @@ class CopilotStats:
     outside_map_steps: int = 0
     fallback_errors: int = 0       # exceptions inside the fault path itself (the advice fell back to HOLD)
     pickups: list = field(default_factory=list)
+    repairs: list = field(default_factory=list)   # ABT's repair report of each zone change applied to a tree
     planning_ms: list = field(default_factory=list)
     episodes: list = field(default_factory=list)
     update_ms: list = field(default_factory=list)
@@ -457,6 +458,11 @@ class Copilot:
         decision = self.agent.decide(changed, zones)
         planning_ms = 1e3 * (time.perf_counter() - t0)
         planner = decision.planner
+        for r in planner.repair_reports:
+            self.stats.repairs.append({"step": obs.step, "episodes_total": r.episodes_total,
+                                       "episodes_affected": r.episodes_affected, "rebuilt": r.rebuilt,
+                                       "ms": round(1e3 * r.seconds, 1)})
+        planner.repair_reports.clear()
         q, counts = planner.abt.action_values()
         if decision.action == Action.LAND:
             value = float(planner.last_land_value)
@@ -565,6 +571,7 @@ class Copilot:
                 "advice_sent": s.advice_sent, "steps_observed": s.steps_observed, "gaps": s.gaps, "faults": s.faults,
                 "replans": s.replans, "takeoffs": s.takeoffs, "reboots": s.reboots,
                 "outside_map_steps": s.outside_map_steps, "fallback_errors": s.fallback_errors, "pickups": s.pickups,
+                "repairs": s.repairs,
                 "mean_planning_ms": mean(s.planning_ms), "mean_episodes_per_step": mean(s.episodes),
                 "mean_belief_update_ms": mean(s.update_ms), "telemetry_rejected": dict(self.observer.state.rejected),
                 "interval_results": {str(k): v for k, v in self.link.interval_results.items()},

@@ -43,6 +43,13 @@ def test_scenario_2_zone_arrives_as_a_fence_and_is_repaired(tmp_path):
     assert run.sitl.lockstep_timeouts == 0
     assert s["zones"], s            # the block_current_leg circle of step 15
     assert s["replans"] >= 1 and s["faults"] == 0
+    # The zone reached the live tree as ABT's history correction (a repair report), not a rebuild.
+    # (Measured: step 16, 9 episodes under the root just after its move, none through the zone; the
+    # correction itself is tested in test_heli_online.py.)
+    assert s["repairs"], s
+    r = s["repairs"][0]
+    assert r["step"] >= 15 and not r["rebuilt"] and r["episodes_total"] > 0, r
+    assert 0 <= r["episodes_affected"] <= r["episodes_total"], r
 
 
 def run_thread_wait(run, seconds: float) -> None:

@@ -103,6 +103,7 @@ class OnlinePlanner:
         # Steps the belief thread has propagated the filter for the executing action (0 or 1): a step
         # abandoned without its observation (a telemetry gap) has already moved the belief this far.
         self.steps_propagated = 0
+        self.repair_reports: list = []      # planners.abt.RepairReport of each model change, in order
 
     # ----- planning without an executing action (first step, after a switch or an event) -------
     def plan(self, budget: Budget) -> int:
@@ -274,7 +275,9 @@ class OnlinePlanner:
     def apply_change(self, change) -> object:
         """A no-fly zone appeared: repair the affected episodes (ABT's history correction)."""
         self.problem.refresh_zones()
-        return self.abt.apply_change(change)
+        report = self.abt.apply_change(change)
+        self.repair_reports.append(report)      # read (and emptied) by whoever reports the repairs
+        return report
 
     def finish_abandoned(self) -> int:
         """The executing step ended without its observation (a telemetry gap): stop and join the
