@@ -80,6 +80,18 @@ def _zone_key(z) -> tuple:
     return ("p",) + tuple((round(a, 1), round(b, 1)) for a, b in z.outline)
 
 
+def with_roadmap(options, world):
+    """The planning options with the roadmap resolved up front, from the scenario's world (the graph
+    `sm2p plan` flies for the same scenario and seed): the companion's own world learns its victims
+    only from uploads, and must not build a roadmap mid-flight."""
+    if options.guide_kind != "roadmap" or options.roadmap is not None:
+        return options
+    from planners.roadmap.cache import cached_roadmap
+
+    choice = cached_roadmap(world, options.roadmap_seed)
+    return replace(options, roadmap=choice.roadmap, roadmap_label=choice.label)
+
+
 class Copilot:
     def __init__(self, world, link: CompanionLink, config: CopilotConfig, clock=time.monotonic) -> None:
         # The companion's own view of the world: the map (terrain, obstacles, landing zones) from the
@@ -90,7 +102,7 @@ class Copilot:
         self.link = link
         self.config = config
         self.clock = clock                # wall time live; the log's time in a replay
-        self.options = config.planning
+        self.options = with_roadmap(config.planning, world)
         self.observer = StepObserver(world.frame, world.scenario.map.bounds())
         ss = np.random.SeedSequence([config.seed, 191])
         belief_ss, planner_ss, self.rollout_ss = ss.spawn(3)
@@ -577,7 +589,7 @@ class Copilot:
                 "interval_results": {str(k): v for k, v in self.link.interval_results.items()},
                 "autopilot": list(self.link.autopilot) if self.link.autopilot else None,
                 "victims": [v.name for v in self.world.victims], "zones": sorted(self.zone_keys.values()),
-                "warnings": s.warnings[-20:], "link_events": self.link.events[-50:]}
+                "link": self.link.statistics(), "warnings": s.warnings[-20:], "link_events": self.link.events[-50:]}
 
     def write_summary(self) -> None:
         path = self.config.summary_path

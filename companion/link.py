@@ -159,7 +159,8 @@ class CompanionLink:
         self._next_interval_try = 0.0
         self._next_heartbeat = 0.0
         self.events: list[dict] = []
-        self.stats = {"heartbeats": 0, "posted": 0, "commands": 0}
+        self.stats = {"heartbeats": 0, "posted": 0, "commands": 0, "errors": 0,
+                      "dropped_before_latch": 0}     # posts with no system id to send them as
         self.last_advice = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -187,6 +188,10 @@ class CompanionLink:
                 return int(addr[1])
         return None
 
+    def statistics(self) -> dict:
+        """The link's counters, the router's, and every port's failed reads and sends."""
+        return {**self.stats, "router": dict(self.router.stats), "port_errors": self.router.port_errors()}
+
     @property
     def latched(self) -> bool:
         return self.autopilot is not None
@@ -212,7 +217,7 @@ class CompanionLink:
             try:
                 self._iteration()
             except Exception as exc:  # noqa: BLE001 - a bad packet or a port error must not silence the link
-                self.stats["errors"] = self.stats.get("errors", 0) + 1
+                self.stats["errors"] += 1
                 if self.stats["errors"] <= 20:
                     self._log("link_error", {"error": repr(exc)})
                 time.sleep(0.05)
@@ -242,6 +247,8 @@ class CompanionLink:
             if self.latched:
                 self.router.send(msg)
                 self.stats["posted"] += 1
+            else:
+                self.stats["dropped_before_latch"] += 1
 
     def _on_command(self, msg) -> None:
         """Commands addressed to the companion get their COMMAND_ACK (the command protocol): it sends

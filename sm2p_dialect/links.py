@@ -45,6 +45,8 @@ class Port:
     name = "port"
     closed = False
     frames_end_with_chunk = False   # a byte stream: a frame may continue in the next read
+    errors = 0                      # failed sends (counted by the ports that can fail)
+    recv_errors = 0                 # failed reads: counted, never silent (Router.port_errors)
 
     def fileno(self) -> int | None:
         return None
@@ -125,6 +127,7 @@ class UdpOutPort(_Batching, Port):
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:  # ICMP port unreachable reported on a read: the peer is not up yet
+                self.recv_errors += 1
                 break
             chunks.append(data)
         return chunks
@@ -163,6 +166,7 @@ class UdpInPort(_Batching, Port):
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:
+                self.recv_errors += 1
                 break
             if addr not in self.peers and len(self.peers) >= MAX_UDP_PEERS:
                 oldest = min(self.peers, key=self.peers.get)
@@ -214,6 +218,7 @@ class _Buffered(Port):
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:
+                self.recv_errors += 1     # the connection is lost (the router counts the dropped port)
                 data = b""
             if not data:
                 self._lost()
@@ -378,7 +383,8 @@ class MavutilPort(Port):
     def recv(self) -> bytes:
         try:
             return bytes(self.conn.recv(4096) or b"")
-        except Exception:
+        except Exception:  # noqa: BLE001 - pymavlink's devices raise many kinds: counted, the link goes on
+            self.recv_errors += 1
             return b""
 
     def send(self, data: bytes) -> None:

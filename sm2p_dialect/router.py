@@ -65,6 +65,15 @@ class Router:
                 holders.discard(id(p))
             self.stats["ports_dropped"] += 1
 
+    def port_errors(self) -> dict:
+        """Failed reads and sends per open port ({name: {"recv": n, "send": m}}, ports with any only)."""
+        out = {}
+        for p in self.ports:
+            recv, send = int(getattr(p, "recv_errors", 0)), int(getattr(p, "errors", 0))
+            if recv or send:
+                out[p.name] = {"recv": recv, "send": send}
+        return out
+
     def close(self) -> None:
         self.flush()
         for p in self.ports:

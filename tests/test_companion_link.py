@@ -368,3 +368,75 @@ def test_an_autopilot_reboot_starts_a_new_flight(tmp_path, w1):
     assert not again[1].flags & 2
     texts = [m.text for m in ap.received if m.get_type() == "STATUSTEXT"]
     assert any("autopilot rebooted" in t for t in texts)
+
+
+def test_errors_are_counted_never_dropped_silently(w1):
+    """A port's failed reads, the posts made before a system id is latched: counted where the summary
+    shows them (the link's statistics)."""
+    import time
+
+    import sm2p_dialect
+    from companion.link import CompanionLink, LinkConfig
+    from sm2p_dialect.links import MavutilPort
+    from sm2p_dialect.router import Router
+
+    class Broken:
+        def recv(self, n):
+            raise OSError("device gone")
+
+    port = MavutilPort.__new__(MavutilPort)
+    port.name, port.conn = "serial:/dev/fake", Broken()
+    router = Router(sm2p_dialect.mavlink(), 1, 191, None)
+    router.add(port)
+    assert port.recv_chunks() == [] and port.recv_chunks() == []
+    assert router.port_errors() == {"serial:/dev/fake": {"recv": 2, "send": 0}}
+
+    link = CompanionLink(w1, LinkConfig(endpoints=("udpin:127.0.0.1:0",)))
+    link.start()
+    try:
+        link.statustext(6, "nobody to send this as")
+        deadline = time.monotonic() + 5.0
+        while link.stats["dropped_before_latch"] == 0 and time.monotonic() < deadline:
+            time.sleep(0.02)
+    finally:
+        link.stop()
+    stats = link.statistics()
+    assert stats["dropped_before_latch"] == 1 and stats["posted"] == 0 and stats["errors"] == 0
+    assert "router" in stats and stats["port_errors"] == {}
+
+
+def test_an_error_in_the_fallback_is_counted(tmp_path, w1, monkeypatch):
+    """The fault path's own failure (the steering controller raising) still advises (HOLD, STALE) and
+    is counted in the summary."""
+    from planners.heli.agent import MissionAgent
+    from planners.heli.problem import HeliPOMDP
+
+    real_decide, real_controller = MissionAgent.decide, HeliPOMDP.controller_actions
+    state = {"n": 0, "break_controller": False}
+
+    def flaky(self, *args, **kwargs):
+        state["n"] += 1
+        if state["n"] == 2:
+            state["break_controller"] = True
+            raise FloatingPointError("injected")
+        return real_decide(self, *args, **kwargs)
+
+    def controller(self, states):
+        if state["break_controller"]:
+            state["break_controller"] = False
+            raise ValueError("injected into the fallback")
+        return real_controller(self, states)
+
+    monkeypatch.setattr(MissionAgent, "decide", flaky)
+    monkeypatch.setattr(HeliPOMDP, "controller_actions", controller)
+    with running_companion(tmp_path, w1) as (session, port):
+        ap = FakeAutopilot(port, w1)
+        try:
+            ap.ready()
+            got = ap.fly_straight(3)
+        finally:
+            ap.close()
+    assert got[1].flags & 2 and got[1].suggested_action == int(Action.HOLD)
+    assert session.copilot.stats.faults == 1 and session.copilot.stats.fallback_errors == 1
+    summary = json.loads((tmp_path / "companion.json").read_text())
+    assert summary["fallback_errors"] == 1 and summary["link"]["dropped_before_latch"] >= 0
