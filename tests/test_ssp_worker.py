@@ -5,7 +5,7 @@ import threading
 import numpy as np
 import pytest
 
-from planners.ssp.model import MissionGraph, MissionSpec, MissionSSP, MissionState, Victim
+from planners.ssp.model import MissionSpec, MissionSSP, MissionState, Victim
 from planners.ssp.queries import policy_path, vertex_actions
 from planners.ssp.replan import MissionPlanner
 from planners.ssp.sweep import FuelSweepSolver

@@ -50,9 +50,11 @@ def step_overhead_benchmark(graph: MissionGraph, spec: MissionSpec, start: Missi
     submits an event (alternately the zone's edges removed and restored) and keeps stepping, one step
     every `step_gap_s` (the rest of a real step runs in compiled code without the GIL), until the new
     version shows up. replan_step_overhead_ms: median over repeats of (the step that first reads the
-    new snapshot) - (the step right after it, same snapshot); replan_step_contention_ms: median over
-    repeats of the slowest step while the replan ran (GIL sharing with the worker) minus the median
-    step; worker_replan_s: the median replan time in the worker.
+    new snapshot) - (the step right after it, same snapshot). replan_step_contention_ms: what sharing
+    the GIL with the replan costs a step: per step, its lateness (how much later than asked the
+    thread got the interpreter back after the gap) plus its own time; per repeat the worst step while
+    the replan ran; the median over repeats, minus the median of the same measure with no replan
+    running. worker_replan_s: the median replan time in the worker.
     """
     no_fly_edges = np.asarray(no_fly_edges, dtype=np.int64).reshape(-1, 2)
     planner = MissionPlanner(graph, spec, solver=solver)
@@ -66,9 +68,17 @@ def step_overhead_benchmark(graph: MissionGraph, spec: MissionSpec, start: Missi
             snap.vertex_actions(*snap.table_indices(start))
             return time.perf_counter() - t0, snap.version
 
+        def late_step():
+            t0 = time.perf_counter()
+            time.sleep(step_gap_s)
+            late = time.perf_counter() - t0 - step_gap_s
+            seconds, seen = step()
+            return late + seconds, seconds, seen
+
         for _ in range(5):
             step()  # warm
         steady = float(np.median([step()[0] for _ in range(51)]))
+        idle = float(np.median([late_step()[0] for _ in range(51)]))
         overheads, contention, replans, steps_during = [], [], [], []
         for r in range(max(1, repeats)):
             if r % 2 == 0:
@@ -77,15 +87,14 @@ def step_overhead_benchmark(graph: MissionGraph, spec: MissionSpec, start: Missi
                 version = worker.restore_edges(no_fly_edges, start)
             during = []
             while True:
-                seconds, seen = step()
+                delay, seconds, seen = late_step()
+                during.append(delay)
                 if seen >= version:
                     break
-                during.append(seconds)
                 worker.check()
-                time.sleep(step_gap_s)
             after, _ = step()
             overheads.append(seconds - after)
-            contention.append(max(during) - steady if during else 0.0)
+            contention.append(max(during) - idle)
             steps_during.append(len(during))
             replans.append(worker.latest().replan_s)
         worker.check()
@@ -93,6 +102,7 @@ def step_overhead_benchmark(graph: MissionGraph, spec: MissionSpec, start: Missi
         worker.close()
     return {"replan_step_overhead_ms": 1e3 * float(np.median(overheads)),
             "replan_step_base_ms": 1e3 * steady,
+            "replan_step_idle_delay_ms": 1e3 * idle,
             "replan_step_contention_ms": 1e3 * float(np.median(contention)),
             "replan_step_steps_during": float(np.median(steps_during)),
             "worker_replan_s": float(np.median(replans)),

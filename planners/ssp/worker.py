@@ -28,10 +28,13 @@ naming the event and version); `latest()` keeps returning the last good snapshot
 never come raises instead of blocking. `close()` stops the thread (the replan in progress, if any,
 finishes; queued events are dropped); it is idempotent.
 
-Threads and the GIL: the solvers' compiled kernels hold the GIL while they run; the sweep runs in
-chunks of fuel levels, so the decision thread gets the interpreter back between chunks (about a
-millisecond each on the real roadmap), not only after the whole replan. `sm2p bench mission`
-reports both the cost of picking up a new snapshot and the step delay while a replan runs.
+Threads and the GIL: the solvers' compiled kernels hold the GIL while they run (numba without
+nogil); the sweep runs in chunks of four fuel levels (2-5 ms each on the real roadmap), and the
+decision thread gets the interpreter back between chunks, after CPython's 5 ms switch interval.
+`sm2p bench mission` reports the cost of picking up a new snapshot (`replan_step_overhead_ms`,
+about 0.1 ms) and, separately, the worst delay of a step that wants the interpreter while a replan
+runs (`replan_step_contention_ms`: about 20-30 ms on a loaded 2-core machine; about 8 ms when the
+sweep kernel is compiled with nogil=True, measured by patching it).
 """
 from __future__ import annotations
 
