@@ -40,6 +40,7 @@ from companion.link import SEVERITY_INFO, SEVERITY_NOTICE, SEVERITY_WARNING, Com
 from companion.telemetry import Observation, StepObserver
 from planners.belief import SIRBelief
 from planners.heli.agent import MissionAgent, MissionStatus
+from planners.heli.approach import ApproachClock
 from planners.heli.mission import MissionOptions
 from planners.heli.online import PlannerThreadError
 from scenarios.helicopter import ALT, CEILING, FUEL, SPEED, Action, make_state
@@ -123,6 +124,9 @@ class Copilot:
         self.on_ground = False
         self.last_good: Advice | None = None
         self.stats = CopilotStats()
+        self.approach = ApproachClock(self.world)
+        self.victim_chosen: str | None = None
+        self._choice_pending = True      # record the policy's victim at the next decision
         self.last_timing = None
         self.replanning = False
         self._warned: dict[str, float] = {}
@@ -315,6 +319,7 @@ class Copilot:
                 victim = what.mission_action.victim
                 self.agent.landed(victim)
                 self.stats.pickups.append({"step": step, "victim": self.world.victims[victim].name})
+                self.approach.touchdown(step)
                 self.link.statustext(SEVERITY_NOTICE, f"Pick-up: {self.world.victims[victim].name} on board")
                 self.on_ground = True
                 self._reset_belief_at(obs, speed=0.0)
@@ -377,6 +382,7 @@ class Copilot:
         particles = self.belief.particles if self.belief is not None else self.world.start_state[None, :]
         for u in updates:
             if u.kind == "victims":
+                self._choice_pending = True
                 changed |= self._set_victims(u.victims, particles)
                 self.victim_seqs = {(v.lat, v.lon): seq for v, seq in zip(u.victims, u.victim_seqs)}
             elif u.kind == "hospital":
@@ -469,6 +475,7 @@ class Copilot:
         t0 = time.perf_counter()
         decision = self.agent.decide(changed, zones)
         planning_ms = 1e3 * (time.perf_counter() - t0)
+        self._record_mission(obs, decision.mission_action)
         planner = decision.planner
         for r in planner.repair_reports:
             self.stats.repairs.append({"step": obs.step, "episodes_total": r.episodes_total,
@@ -555,6 +562,14 @@ class Copilot:
         return Advice(obs.step, obs.time_boot_ms, int(action), mission_kind, target=target, flags=FLAG_STALE,
                       mean=self.belief.mean(), std=self.belief.std(), particles=int(self.belief.particles.shape[0]))
 
+    def _record_mission(self, obs: Observation, mission_action) -> None:
+        """What every run reports: the victim the mission policy heads for after the last victim list
+        came in, and the landing approach's length (from the reported positions)."""
+        if self._choice_pending and mission_action.victim is not None:
+            self.victim_chosen = self.world.victims[mission_action.victim].name
+            self._choice_pending = False
+        self.approach.observe(obs.step, obs.vector, mission_action)
+
     def _publish(self, advice: Advice) -> None:
         link = self.link
         link.post(encode_advice(link.router.mav, self.world.frame, advice))
@@ -564,8 +579,9 @@ class Copilot:
 
     def _warn(self, text: str) -> None:
         """A STATUSTEXT warning, the same text at most every 10 s (a bad stream repeats itself at 1 Hz);
-        every occurrence still counts where it is counted."""
-        now = time.monotonic()
+        every occurrence still counts where it is counted. The copilot's clock: the log's in a replay, so
+        a replay warns as the recorded run did."""
+        now = self.clock()
         if now - self._warned.get(text, -math.inf) < 10.0:
             return
         self._warned[text] = now
@@ -589,7 +605,18 @@ class Copilot:
                 "interval_results": {str(k): v for k, v in self.link.interval_results.items()},
                 "autopilot": list(self.link.autopilot) if self.link.autopilot else None,
                 "victims": [v.name for v in self.world.victims], "zones": sorted(self.zone_keys.values()),
+                **self._mission_report(),
                 "link": self.link.statistics(), "warnings": s.warnings[-20:], "link_events": self.link.events[-50:]}
+
+    def _mission_report(self) -> dict:
+        o = self.options
+        guide = self.agent.guide if self.agent is not None else None
+        roadmap = o.guide_kind == "roadmap"
+        return {"guide": o.guide_kind, "roadmap": o.roadmap_label if roadmap else None,
+                "roadmap_seed": int(o.roadmap.config.seed) if roadmap and o.roadmap is not None else None,
+                "mission_solver": o.mission_solver if roadmap else None, "region": o.region_mode,
+                "policy_versions": int(getattr(guide, "policy_version", 0)), "victim_chosen": self.victim_chosen,
+                "approach_steps": self.approach.steps}
 
     def write_summary(self) -> None:
         path = self.config.summary_path

@@ -153,7 +153,9 @@ class SIRBelief:
                  rng: np.random.Generator | None = None) -> None:
         self.model = model
         self.config = config or BeliefConfig()
-        self.rng = rng if rng is not None else np.random.default_rng()
+        if rng is None:
+            raise TypeError("SIRBelief: pass a seeded numpy Generator (rng=): one seed decides a run")
+        self.rng = rng
         self.particles = np.array(particles, dtype=np.float64, copy=True, order="C")
         self.log_weights = np.zeros(self.particles.shape[0])
         self._rates = model.vehicle.rates()
@@ -168,7 +170,8 @@ class SIRBelief:
                rng: np.random.Generator | None = None) -> "SIRBelief":
         """A belief after one position fix at `state`: the sensor's noise on north/east/alt/yaw."""
         config = config or BeliefConfig()
-        rng = rng if rng is not None else np.random.default_rng()
+        if rng is None:
+            raise TypeError("SIRBelief.around: pass a seeded numpy Generator (rng=): one seed decides a run")
         p = np.repeat(np.asarray(state, dtype=np.float64)[None, :], config.num_particles, axis=0)
         p[:, :4] += rng.standard_normal((config.num_particles, 4)) * model.noise.observation_sigmas()
         p[:, YAW] = wrap_angle(p[:, YAW])

@@ -222,3 +222,9 @@ def test_grid_lookup_in_4d_with_many_children_agrees_with_brute_force():
             assert found >= 0 and np.linalg.norm(tree.obs_rep[found] - z) <= 1.0
         else:
             assert found == -1
+
+
+def test_a_planner_needs_a_seeded_generator():
+    """No draw from the OS's entropy in a product path: the caller's seed decides."""
+    with pytest.raises(TypeError, match="seeded"):
+        ABTPlanner(Tiger(horizon=3), ABTConfig())

@@ -152,3 +152,12 @@ def test_deviation_prob_zero_is_the_plain_propagation():
     assert np.array_equal(a.particles, b.particles)
     with pytest.raises(ValueError):
         BeliefConfig(deviation_prob=1.0)
+
+
+def test_a_belief_needs_a_seeded_generator():
+    """No draw from the OS's entropy in a product path: the caller's seed decides."""
+    s = make_state(0, 0, 500, 0.3, 40, 100, 800)
+    with pytest.raises(TypeError, match="seeded"):
+        SIRBelief(MODEL, s[None, :], BeliefConfig(num_particles=10))
+    with pytest.raises(TypeError, match="seeded"):
+        SIRBelief.around(MODEL, s, BeliefConfig(num_particles=10))

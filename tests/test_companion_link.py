@@ -440,3 +440,26 @@ def test_an_error_in_the_fallback_is_counted(tmp_path, w1, monkeypatch):
     assert session.copilot.stats.faults == 1 and session.copilot.stats.fallback_errors == 1
     summary = json.loads((tmp_path / "companion.json").read_text())
     assert summary["fallback_errors"] == 1 and summary["link"]["dropped_before_latch"] >= 0
+
+
+def test_warnings_are_paced_by_the_copilots_clock_not_the_wall(w1):
+    """A replay runs on the log's clock: the same warning 11 s of log time later is said again, however
+    little wall time passed (the wall clock made a replay's warnings depend on the machine)."""
+    from companion.copilot import Copilot, CopilotConfig
+
+    class Link:
+        def __init__(self):
+            self.texts = []
+
+        def statustext(self, severity, text):
+            self.texts.append(text)
+
+    now = {"t": 1000.0}
+    link = Link()
+    copilot = Copilot(w1, link, CopilotConfig(), clock=lambda: now["t"])
+    copilot._warn("GLOBAL_POSITION_INT hdg unknown")
+    now["t"] += 5.0
+    copilot._warn("GLOBAL_POSITION_INT hdg unknown")          # within 10 s of the log: not again
+    now["t"] += 6.0
+    copilot._warn("GLOBAL_POSITION_INT hdg unknown")
+    assert len(link.texts) == 2

@@ -101,3 +101,13 @@ def test_zone_change_repairs_episodes_through_the_zone():
     live = np.flatnonzero(store.live[: store.size])
     inside = problem.is_state_affected(store.state[live], change) & ~store.terminal[live]
     assert not inside.any()  # no episode goes on through the zone: they end there (collision) or avoid it
+
+
+def test_the_online_planner_needs_a_seeded_generator(setup):
+    world, guide = setup
+    action = guide.mission_action(world.start_state[None, :])
+    problem = HeliPOMDP(world, guide.table(action), rollout_seed=0)
+    belief = SIRBelief.around(world.model, world.start_state, BeliefConfig(num_particles=50),
+                              rng=np.random.default_rng(0))
+    with pytest.raises(TypeError, match="seeded"):
+        OnlinePlanner(problem, belief, OnlineConfig())

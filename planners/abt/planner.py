@@ -42,7 +42,9 @@ class ABTPlanner:
                  num_initial_particles: int = 1000) -> None:
         self.problem = problem
         self.config = config or ABTConfig()
-        self.rng = rng if rng is not None else np.random.default_rng()
+        if rng is None:
+            raise TypeError("ABTPlanner: pass a seeded numpy Generator (rng=): one seed decides a run")
+        self.rng = rng
         self.stats = ABTStats()
         self._leaf_mode = self._resolve_leaf_mode()
         # The problem's compiled tree descent (same rule as `_descend`), for continuous observations.

@@ -85,7 +85,9 @@ class OnlinePlanner:
         self.problem = problem
         self.belief = belief
         self.config = config or OnlineConfig()
-        self.rng = rng if rng is not None else np.random.default_rng()
+        if rng is None:
+            raise TypeError("OnlinePlanner: pass a seeded numpy Generator (rng=): one seed decides a run")
+        self.rng = rng
         mean = belief.mean()
         problem.recentre(float(mean[0]), float(mean[1]))
         cls = {"max": MaxBackupABTPlanner, "mean": ABTPlanner}[self.config.backup]
