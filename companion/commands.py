@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 from planners.cli_types import positive_int
+from planners.heli.guide_args import add_guide_args, guide_options
 from scenarios.errors import UserError
 from sm2p_dialect.signing import SIGNING_ENV, add_signing_argument, key_from_args, load_key
 
@@ -60,18 +61,14 @@ def _copilot_config(args, lockstep: bool, world=None):
     from planners.belief import BeliefConfig
     from planners.heli.mission import MissionOptions
 
-    roadmap = None
-    if args.roadmap is not None:
-        from planners.heli.roadmap_guide import load_roadmap
-
-        if not Path(args.roadmap).is_file():
-            raise UserError(f"--roadmap {args.roadmap}: file not found")
-        roadmap = load_roadmap(world, args.roadmap)
+    guide = guide_options(args, world)
+    guide.pop("roadmap_s", None)
     planning = MissionOptions(budget_s=None if args.episodes else args.budget, budget_episodes=args.episodes,
                               belief=BeliefConfig(num_particles=args.particles, deviation_prob=args.deviation_model),
-                              region_mode=args.region,
-                              guide_kind="roadmap" if roadmap is not None else "straight", roadmap=roadmap)
-    return CopilotConfig(planning=planning, lockstep=lockstep, mission_wait_s=args.mission_wait, seed=args.seed or 0)
+                              **guide)
+    # One seed decides a run: `fly` without --seed gives the SITL the scenario's seed, and the planner the same.
+    seed = args.seed if args.seed is not None else (world.scenario.seed if world is not None else 0)
+    return CopilotConfig(planning=planning, lockstep=lockstep, mission_wait_s=args.mission_wait, seed=seed)
 
 
 def _add_planning_args(p) -> None:
@@ -80,14 +77,10 @@ def _add_planning_args(p) -> None:
     p.add_argument("--episodes", type=positive_int, metavar="E",
                    help="plan a fixed number of ABT episodes per step instead of --budget seconds")
     p.add_argument("--particles", type=positive_int, default=2000, metavar="N", help="SIR particles (default 2000)")
-    p.add_argument("--region", choices=("mass", "mean"), default="mass",
-                   help="mission region of the belief: most particle mass (default) or the mean state (paper)")
     p.add_argument("--deviation-model", type=_probability, default=0.1, metavar="P",
                    help="the belief expects the pilot to fly another action than advised with probability P "
                         "(default 0.1; 0: the advice is always flown)")
-    p.add_argument("--roadmap", metavar="FILE.npz", default=None,
-                   help="guide the rollouts by the mission SSP over this roadmap (`sm2p roadmap build` for the same "
-                        "scenario and terrain); default: straight legs between the waypoints")
+    add_guide_args(p)
     p.add_argument("--mission-wait", type=_positive_float, default=10.0, metavar="S",
                    help="the first advice waits this long for the uploaded victims and hospital (default 10)")
 
@@ -113,6 +106,10 @@ def run_companion(args) -> int:
     summary = session.run()
     print(json.dumps({"command": "companion", "stopped_by": session.stop_reason, **_short(summary)}))
     return {"SIGINT": 130, "SIGTERM": 143}.get(session.stop_reason or "", 0)
+
+
+MISSION_REPORT = ("guide", "roadmap", "roadmap_seed", "mission_solver", "region", "policy_versions", "victim_chosen",
+                  "approach_steps")
 
 
 def _short(summary: dict) -> dict:
@@ -196,6 +193,7 @@ def run_fly(args) -> int:
             "discounted_reward": (outcome.get("reward") or {}).get("discounted"),
             "landing_bonus_discounted": (outcome.get("reward") or {}).get("landing_bonus_discounted"),
             "picked_up": outcome.get("victims_picked_up"), "wall_time_s": outcome.get("wall_time_s"),
+            **{k: summary.get(k) for k in MISSION_REPORT},
             "signed": bool(key_text), "sitl_mavlink": outcome.get("mavlink"),
             "companion": _short(summary), "outcome_file": str(outcome_path),
             "tlogs": [str(out_dir / f"{name}.tlog"), str(session.tlog_path)]}

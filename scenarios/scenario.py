@@ -153,6 +153,10 @@ class EventSpec:
     kind = "no_fly_zone": a zone appears. With placement = "block_current_leg" mission control puts a
     circle of `radius_m` across the aircraft's current mission leg (the paper's scenario 2);
     with placement = "declared" it activates the declared zone `zone`.
+    kind = "remove_mission_edge": the paper's protocol for scenario 2 -- the roadmap edge between the
+    aircraft's region and the target of its current move is removed from the mission planner's graph
+    (no physical zone). It is a planner-side event: the model's closed loop (`sm2p plan`) plays it;
+    mission control over MAVLink cannot name a companion's roadmap edge and logs it as not played.
     """
 
     step: int
@@ -166,9 +170,11 @@ class EventSpec:
     def __post_init__(self) -> None:
         if self.step < 0:
             raise ValueError("event step must be >= 0")
-        if self.kind != "no_fly_zone":
-            raise ValueError(f"event kind {self.kind!r} unknown (victims are announced by victims.announced_step, "
-                             "ceiling changes by weather.reports)")
+        if self.kind not in ("no_fly_zone", "remove_mission_edge"):
+            raise ValueError(f"event kind {self.kind!r} unknown: no_fly_zone or remove_mission_edge (victims are "
+                             "announced by victims.announced_step, ceiling changes by weather.reports)")
+        if self.kind == "remove_mission_edge":
+            return
         if self.placement not in ("declared", "block_current_leg"):
             raise ValueError("event placement must be declared or block_current_leg")
         if self.placement == "declared" and not self.zone:
@@ -263,7 +269,7 @@ def validate_structure(s: Scenario) -> None:
     for i, e in enumerate(s.events):
         if e.step >= s.max_steps:
             raise UserError(f"{f}: events[{i}].step: beyond max_steps ({s.max_steps})")
-        if e.placement == "declared" and e.zone not in zone_names:
+        if e.kind == "no_fly_zone" and e.placement == "declared" and e.zone not in zone_names:
             raise UserError(f"{f}: events[{i}].zone: no no_fly_zones entry named {e.zone!r}")
     levels = s.weather.levels_m
     if list(levels) != sorted(levels) or len(levels) < 1:

@@ -34,6 +34,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from scenarios.zone_placement import BlockingLead, blocking_circle_centre
 from sm2p_dialect.mission_protocol import FENCE, MISSION, RALLY, TYPE_NAMES, PlanUploader, ProtocolTiming
 from sm2p_dialect.plan_items import FenceShape, fence_items, rally_items, victim_items, write_qgc_wpl
 from sm2p_dialect.signing import check_incoming, protected_ids, sign_outgoing
@@ -115,7 +116,9 @@ class MissionControl:
         for z in s.no_fly_zones:
             sched.setdefault(z.active_from_step, []).append(("zone_declared", z.name))
         for ev in s.events:
-            if ev.placement == "declared":
+            if ev.kind == "remove_mission_edge":
+                sched.setdefault(ev.step, []).append(("edge_removal", ev))
+            elif ev.placement == "declared":
                 sched.setdefault(ev.step, []).append(("zone_declared", ev.zone))
             else:
                 sched.setdefault(ev.step, []).append(("zone_block_leg", ev))
@@ -142,10 +145,9 @@ class MissionControl:
         # The reported velocity differences two noisy fixes (sigma about 2.8 m/s per axis): below
         # TRACK_MIN_SPEED_MPS its direction is noise, and the heading says better where the aircraft goes.
         track = math.atan2(ve, vn) if speed > TRACK_MIN_SPEED_MPS else math.radians(m.hdg / 100.0)
-        dt = self.world.model.vehicle.dt_s
-        lead = max(self.cfg.min_lead_m, self.cfg.lead_steps * dt * speed)
-        d = ev.radius_m + lead
-        lat, lon = self.world.frame.to_geodetic(n0 + d * math.cos(track), e0 + d * math.sin(track))
+        cn, ce = blocking_circle_centre(n0, e0, track, speed, ev.radius_m, self.world.model.vehicle.dt_s,
+                                        BlockingLead(self.cfg.min_lead_m, self.cfg.lead_steps))
+        lat, lon = self.world.frame.to_geodetic(cn, ce)
         return FenceShape("circle", True, ((float(lat), float(lon)),), float(ev.radius_m))
 
     # -- plans ---------------------------------------------------------------------------------
@@ -222,7 +224,12 @@ class MissionControl:
             for i, (kind, what) in enumerate(self._schedule[s]):
                 if (s, i) in self._played:
                     continue
-                if kind == "zone_block_leg":
+                if kind == "edge_removal":
+                    # The paper's protocol names the companion's own roadmap edge, which mission
+                    # control cannot know over MAVLink: recorded as not played (sm2p plan plays it).
+                    self.record("event_not_played", kind="remove_mission_edge", at_step=s,
+                                why="a roadmap edge of the companion cannot be named over MAVLink")
+                elif kind == "zone_block_leg":
                     shape = self._block_leg_shape(what, s)
                     if shape is None:
                         continue  # no telemetry of that step yet: try again with the next message

@@ -80,7 +80,8 @@ class Sitl:
         self.last_report = None
         self.receiver = PlanReceiver(self.mav, self.router.send, mission_types=(FENCE,), timing=config.timing,
                                      validate=validate_plan, on_commit=self._on_fence, log=self._receiver_log)
-        self.event_steps = {ev.step for ev in self.world.scenario.events if ev.placement == "block_current_leg"}
+        self.event_steps = {ev.step for ev in self.world.scenario.events
+                            if ev.kind == "no_fly_zone" and ev.placement == "block_current_leg"}
         self.wall_started = time.monotonic()
         self._anchor_wall = self.wall_started
         self._anchor_sim_us = 0

@@ -55,13 +55,18 @@ def test_scenario_2_zone_is_placed_across_the_leg_and_avoided():
     assert zone.radius == world.scenario.events[0].radius_m
 
 
-def test_blocking_zone_placement():
-    path = np.array([[0.0, 6000.0]])
-    z = place_blocking_zone(path, np.array([0.0, 0.0]), 600.0, "z", -1e3, 1e4)
-    assert z.centre == pytest.approx((0.0, 3000.0))
-    assert place_blocking_zone(np.array([[0.0, 1500.0]]), np.array([0.0, 0.0]), 600.0, "z", -1e3, 1e4) is None
-    near = place_blocking_zone(np.array([[0.0, 2100.0]]), np.array([0.0, 0.0]), 600.0, "z", -1e3, 1e4)
-    assert near.centre[1] >= 600.0 + 500.0 - 1e-9 and near.centre[1] <= 2100.0 - 600.0 - 300.0 + 1e-9
+def test_blocking_zone_placement_is_mission_controls_rule():
+    """One rule for the model loop and the SITL's mission control: centred on the track, radius +
+    max(1,200 m, 4 steps at the ground speed) ahead (hand-computed)."""
+    from scenarios.helicopter import make_state
+
+    east = make_state(100.0, 200.0, 300.0, np.pi / 2, 60.0, 100.0, 800.0)
+    z = place_blocking_zone(east, 600.0, "z", -1e3, 1e4, dt_s=5.0)
+    assert z.centre == pytest.approx((100.0, 200.0 + 600.0 + 1200.0))        # 4 x 5 s x 60 m/s = 1,200 m
+    slow_north = make_state(0.0, 0.0, 300.0, 0.0, 10.0, 100.0, 800.0)
+    assert place_blocking_zone(slow_north, 500.0, "z", -1e3, 1e4, dt_s=5.0).centre == pytest.approx((1700.0, 0.0))
+    fast = make_state(0.0, 0.0, 300.0, np.pi, 80.0, 100.0, 800.0)            # 4 x 5 x 80 = 1,600 m > 1,200
+    assert place_blocking_zone(fast, 600.0, "z", -1e3, 1e4, dt_s=5.0).centre == pytest.approx((-2200.0, 0.0))
 
 
 def test_cli_writes_one_line_per_run_and_a_summary(tmp_path):

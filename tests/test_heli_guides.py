@@ -72,18 +72,22 @@ def hand_made_roadmap(world) -> Roadmap:
                    RoadmapConfig(), {})
 
 
-def test_roadmap_guide_follows_the_policy(world):
+def test_roadmap_guide_flies_the_policys_route_as_a_corridor(world):
     status = MissionStatus(capacity=1, known={0})
     guide = RoadmapGuide(world, hand_made_roadmap(world), status)
     start = np.repeat(world.start_state[None, :], 50, axis=0)
     act = guide.mission_action(start)
-    assert act.kind == "move" and act.region == 0 and np.allclose(act.target, guide.positions[1])
+    # The SSP's route from the start region: 0 -> 1 -> 2 (the victim's vertex), then pick-up.
+    assert act.kind == "move" and act.region == 0 and act.victim == 0
+    assert act.detail["route"] == [0, 1, 2] and act.detail["target_vertex"] == 1 and act.detail["policy_version"] == 1
     table = guide.table(act)
-    assert table.metric_3d and table.final_reward == 10_000.0
-    assert np.allclose(table.targets[0], guide.positions[1]) and np.allclose(table.targets[1], guide.positions[2])
-    assert table.landing[2] and not table.landing[[0, 1, 3, 4]].any()   # pick-up at the victim's vertex
-    assert np.allclose(table.targets[5], guide.positions[0])            # the branch leads back
-    assert table.ctg_steps[0] > table.ctg_steps[1] > table.ctg_steps[2]
+    assert not table.metric_3d and table.final_reward == 10_000.0 and table.landing_zone_id == act.zone_id
+    # A corridor, not the vertices' sampled altitudes: every site asks for the terrain ahead plus the
+    # cruise clearance (vertex 1 sits at 400 m; the table never asks for it).
+    ground = world.terrain.surface(table.sites[:, 0], table.sites[:, 1])
+    clearance = guide.steering.cruise_clearance_m
+    assert np.all(table.sites[:-1, 2] >= ground[:-1] + clearance - 1e-6)
+    assert np.all(np.diff(table.ctg_steps) <= 1e-9)
     at_victim = np.repeat(np.array([[*guide.positions[2], 0.0, 0.0, 90.0, 800.0]]), 20, axis=0)
     pick = guide.mission_action(at_victim)
     assert pick.kind == "pickup" and pick.victim == 0 and pick.zone_id >= 0
@@ -91,12 +95,34 @@ def test_roadmap_guide_follows_the_policy(world):
     status.on_board.add(0)
     status.attempted.add(0)
     deliver = guide.mission_action(at_victim)
-    assert deliver.kind == "deliver" and np.allclose(deliver.target, guide.positions[3])
-    # A zone across the ridge edge: the SSP has no other way, and gives up toward the hospital.
+    assert deliver.kind == "deliver" and deliver.detail["route"] == [2, 3, 4]
+    ridge = guide.table(deliver)
+    near_ridge_vertex = np.argmin(np.hypot(ridge.sites[:, 0] - guide.positions[3, 0], ridge.sites[:, 1] - guide.positions[3, 1]))
+    assert ridge.sites[near_ridge_vertex, 2] < guide.positions[3, 2] - 500.0   # not the vertex's 1,450 m
+    # A zone across the ridge vertex cuts both its edges: the SSP has no other way and gives up
+    # toward the hospital, a new policy version, flown straight home.
     zone = NoFlyZone("cut", centre=(float(guide.positions[3, 0]), float(guide.positions[3, 1])), radius=300.0)
     guide.on_zones([zone], at_victim)
-    assert guide.planner.graph.n_edges == 3
-    assert guide.leg_path(deliver, at_victim[0]).shape == (2, 2)
+    assert guide.planner.graph.n_edges == 3 and guide.worker.latest().version == 2
+    assert guide.policy_version == 1               # the step in flight keeps its policy
+    home = guide.mission_action(at_victim)         # the next step reads the newest
+    assert home.kind == "deliver" and home.detail["route_end"] == "give-up" and home.detail["policy_version"] == 2
+    assert guide.leg_path(home, at_victim[0]).shape == (1, 2)
+    guide.close()
+
+
+def test_a_victim_is_matched_to_the_roadmap_site_by_position_not_by_name(world):
+    """A companion names victims by upload order: its "Victim #2" may be another site's name."""
+    from dataclasses import replace
+
+    from planners.roadmap.mission import victim_vertex
+
+    roadmap = hand_made_roadmap(world)
+    v = world.victims[0]
+    assert victim_vertex(roadmap, world, v) == 2
+    assert victim_vertex(roadmap, world, replace(v, name="Victim #7")) == 2           # by position
+    far = replace(v, north=v.north + 3000.0, east=v.east + 3000.0)                    # same name, elsewhere
+    assert victim_vertex(roadmap, world, far) != 2
 
 
 def test_cost_to_go_counts_the_descent_into_the_goal_area(world):

@@ -54,14 +54,21 @@ class Decision:
 
 
 def make_guide(world, options, status, particles: np.ndarray):
-    """The mission guide the options name: the straight-line one, or the roadmap + SSP one."""
+    """The mission guide the options name: the roadmap + SSP one (the paper's; the roadmap from the
+    options, else the cached or built graph of `options.roadmap_seed`), or the straight-line baseline."""
     if options.guide_kind == "roadmap":
         from planners.heli.roadmap_guide import RoadmapGuide
 
-        if options.roadmap is None:
-            raise UserError("--guide roadmap needs --roadmap FILE (built by `sm2p roadmap build`)")
-        return RoadmapGuide(world, options.roadmap, status, pomdp=options.pomdp, steering=options.steering,
-                            region_mode=options.region_mode)
+        roadmap, label = options.roadmap, options.roadmap_label
+        if roadmap is None:
+            from planners.roadmap.cache import cached_roadmap
+
+            choice = cached_roadmap(world, options.roadmap_seed)
+            roadmap, label = choice.roadmap, choice.label
+        return RoadmapGuide(world, roadmap, status, pomdp=options.pomdp, steering=options.steering,
+                            region_mode=options.region_mode, solver=options.mission_solver,
+                            legs=options.guide, label=label,
+                            synchronous=options.budget_episodes is not None or options.synchronous_mission)
     if options.guide_kind != "straight":
         raise UserError(f"--guide {options.guide_kind}: unknown guide (straight or roadmap)")
     config = replace(options.guide, region_mode=options.region_mode)
@@ -82,6 +89,7 @@ class MissionAgent:
         self._planner_key = None
         self.mission_action = None
         self._next_index: int | None = None   # best action after the last observation
+        self._doomed_steps = 0                # consecutive steps whose best Q-hat said crash
 
     # ----- the POMDP of a mission action -----------------------------------------------------
     def _planner_for(self, action) -> tuple[OnlinePlanner, bool]:
@@ -133,7 +141,28 @@ class MissionAgent:
         else:
             index = self._next_index
         self._next_index = index
+        if not o.controller_only:
+            self._watch_flyability(advice, planner, int(index))
         return Decision(advice, int(index), Action(int(planner.problem.action_ids[index])), planner, fresh)
+
+    def _watch_flyability(self, advice, planner: OnlinePlanner, index: int) -> None:
+        """Trajectory -> mission feedback (the paper's loop): when the best manoeuvre of a `move` says
+        crash (Q-hat below half the collision penalty) for `unflyable_steps` steps in a row, the move's
+        roadmap edge is reported unflyable to the mission planner, which removes it and replans."""
+        k = self.options.unflyable_steps
+        report = getattr(self.guide, "report_unflyable", None)
+        if k <= 0 or report is None or advice.kind != "move":
+            self._doomed_steps = 0
+            return
+        q, counts = planner.abt.action_values()
+        doomed = counts[index] > 0 and q[index] < 0.5 * self.options.pomdp.rewards.collision
+        self._doomed_steps = self._doomed_steps + 1 if doomed else 0
+        if self._doomed_steps < k:
+            return
+        self._doomed_steps = 0
+        edge = self.guide.current_move(self.belief.particles)
+        if edge is not None:
+            report(edge[0], edge[1], self.belief.particles)
 
     def begin(self, decision: Decision) -> None:
         """The decision's action starts executing (nothing to plan below a landing)."""
@@ -168,3 +197,6 @@ class MissionAgent:
     def close(self) -> None:
         if self.planner is not None:
             self.planner.close()
+        close_guide = getattr(self.guide, "close", None)
+        if close_guide is not None:
+            close_guide()

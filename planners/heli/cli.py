@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+from planners.heli.guide_args import add_guide_args, guide_options
 from scenarios.errors import UserError
 
 SHIPPED = ("1", "2", "3")
@@ -37,11 +38,7 @@ def register(subparsers, positive_int, positive_float) -> None:
     p.add_argument("--out", metavar="FILE.jsonl",
                    help="per-run results, one JSON line each (default: plan-<scenario>-seed<K>.jsonl here)")
     p.add_argument("--max-steps", type=positive_int, metavar="N", help="step limit (default: the scenario's)")
-    p.add_argument("--guide", choices=("straight", "roadmap"), default="straight",
-                   help="mission guide of the rollouts: straight legs, or the SSP policy over --roadmap")
-    p.add_argument("--roadmap", metavar="FILE.npz", help="roadmap file (`sm2p roadmap build`) for --guide roadmap")
-    p.add_argument("--region", choices=("mass", "mean"), default="mass",
-                   help="mission region of the belief: most particle mass (default) or the mean state (paper)")
+    add_guide_args(p)
     p.add_argument("--particles", type=positive_int, default=2000, metavar="N",
                    help="SIR belief particles (default 2000)")
     p.add_argument("--jobs", type=positive_int, default=1, metavar="J",
@@ -58,8 +55,6 @@ def _check(args) -> Path:
     for flag, value in (("--terrain", args.terrain), ("--roadmap", args.roadmap)):
         if value is not None and not Path(value).is_file():
             raise UserError(f"{flag} {value}: file not found")
-    if args.guide == "roadmap" and args.roadmap is None:
-        raise UserError("--guide roadmap: needs --roadmap FILE.npz (built by `sm2p roadmap build`)")
     name = Path(args.scenario).stem if args.scenario not in SHIPPED else f"scenario{args.scenario}"
     out = Path(args.out) if args.out else Path(f"plan-{name}-seed{args.seed}.jsonl")
     if not out.parent.is_dir():
@@ -78,22 +73,18 @@ def run_plan(args: argparse.Namespace) -> int:
 
     out = _check(args)
     world = load_world(args.scenario, terrain=args.terrain)
-    roadmap = None
-    if args.guide == "roadmap":
-        from planners.heli.roadmap_guide import load_roadmap
-
-        roadmap = load_roadmap(world, args.roadmap)
+    guide = guide_options(args, world)
+    roadmap_s = guide.pop("roadmap_s", 0.0)
     options = MissionOptions(budget_s=None if args.episodes else args.budget, budget_episodes=args.episodes,
-                             max_steps=args.max_steps, guide_kind=args.guide, roadmap=roadmap,
-                             region_mode=args.region, controller_only=args.controller_only,
-                             belief=BeliefConfig(num_particles=args.particles))
+                             max_steps=args.max_steps, controller_only=args.controller_only,
+                             belief=BeliefConfig(num_particles=args.particles), **guide)
     results = []
     t0 = time.perf_counter()
     print(f"sm2p plan: scenario {args.scenario}, {args.runs} runs, "
           f"{f'{args.episodes} episodes' if args.episodes else f'{args.budget:g} s'} per step"
           f"{f', {args.jobs} jobs' if args.jobs > 1 else ''} -> {out}", file=sys.stderr)
-    print(f"{'run':>4} {'outcome':>12} {'steps':>6} {'disc.reward':>12} {'episodes/step':>14} {'seconds':>8}",
-          file=sys.stderr)
+    print(f"{'run':>4} {'outcome':>12} {'steps':>6} {'disc.reward':>12} {'episodes/step':>14} {'seconds':>8} "
+          f"{'victim':>10} {'approach':>8}", file=sys.stderr)
     interrupted = False
     with out.open("a", encoding="utf-8") as fh:
         def record(result) -> None:
@@ -101,7 +92,8 @@ def run_plan(args: argparse.Namespace) -> int:
             fh.write(json.dumps({"scenario": args.scenario, **json.loads(result.to_json())}) + "\n")
             fh.flush()
             print(f"{result.run:>4} {result.outcome:>12} {result.steps:>6} {result.discounted_reward:>12.1f} "
-                  f"{result.episodes_per_step:>14.0f} {result.seconds:>8.1f}", file=sys.stderr, flush=True)
+                  f"{result.episodes_per_step:>14.0f} {result.seconds:>8.1f} {result.victim_chosen or '-':>10} "
+                  f"{'-' if result.approach_steps is None else result.approach_steps:>8}", file=sys.stderr, flush=True)
 
         try:
             if args.jobs == 1:
@@ -114,6 +106,8 @@ def run_plan(args: argparse.Namespace) -> int:
     results.sort(key=lambda r: r.run)
     summary = summarize(results)
     line = {"command": "plan", "scenario": args.scenario, "guide": args.guide, "region": args.region,
+            "roadmap": options.roadmap_label, "roadmap_seed": guide.get("roadmap_seed"),
+            "mission_solver": guide.get("mission_solver"), "roadmap_s": roadmap_s,
             "budget_s": None if args.episodes else args.budget, "episodes_per_step_budget": args.episodes,
             "seed": args.seed, "jobs": args.jobs, **summary, "seconds": round(time.perf_counter() - t0, 1), "results_file": str(out),
             "interrupted": interrupted}

@@ -32,12 +32,14 @@ from planners.abt import Budget
 from planners.belief import BeliefConfig, SIRBelief
 from planners.heli.config import HeliPOMDPConfig, SteeringParams
 from planners.heli.agent import MissionAgent, MissionStatus
+from planners.heli.approach import ApproachClock
 from planners.heli.online import OnlineConfig
 from planners.heli.straight_line import StraightLineConfig
 from scenarios.collision import Hit
 from scenarios.errors import UserError
 from scenarios.helicopter import CEILING, SPEED, Action
 from scenarios.no_fly import NoFlyZone, ZoneSet
+from scenarios.zone_placement import blocking_circle_centre
 
 
 @dataclass(frozen=True)
@@ -51,8 +53,17 @@ class MissionOptions:
     belief: BeliefConfig = field(default_factory=lambda: BeliefConfig(num_particles=2000))
     online: OnlineConfig = field(default_factory=OnlineConfig)
     controller_only: bool = False         # baseline: fly the rollout controller on the belief mean
-    guide_kind: str = "straight"          # "straight" (StraightLineMission) or "roadmap" (needs `roadmap`)
-    roadmap: object | None = None         # a planners.roadmap.Roadmap for the roadmap guide
+    guide_kind: str = "roadmap"           # "roadmap" (the SSP over SPARS, the paper's) or "straight" (baseline)
+    roadmap: object | None = None         # a planners.roadmap.Roadmap (None: the cache's graph of roadmap_seed)
+    roadmap_seed: int = 0                 # the roadmap's seed when it comes from the cache (paper: seeds 0-9)
+    roadmap_label: str | None = None      # where the roadmap came from (cache key or file), for the reports
+    mission_solver: str = "sweep"         # the SSP solver: "sweep" (exact), "ssipp", "ssipp-hroc" (the paper's)
+    # The mission planner replans in its own thread (the paper's layout) unless the runs must be
+    # reproducible: with budget_episodes (or this flag) each event is replanned before the next step.
+    synchronous_mission: bool = False
+    # Trajectory -> mission feedback: a move whose best Q-hat says crash for this many steps in a
+    # row is reported unflyable (its edge removed, the SSP replans); 0 switches it off.
+    unflyable_steps: int = 3
     region_mode: str = "mass"             # the belief's mission region: "mass" or "mean" (paper)
     exact_collisions: bool = True         # truth by fcl/shapely (False: the compiled batch check)
     trace: bool = False                   # keep one record per step in MissionRun.trace
@@ -81,6 +92,14 @@ class MissionResult:
     belief_update_ms: float
     root_move_ms: float
     events: list[str] = field(default_factory=list)
+    guide: str = "roadmap"
+    roadmap: str | None = None            # cache key or file of the roadmap (None: straight-line guide)
+    roadmap_seed: int | None = None
+    mission_solver: str | None = None
+    region: str = "mass"
+    policy_versions: int = 0              # mission policies published during the run (1: never replanned)
+    victim_chosen: str | None = None      # the victim the mission policy headed for after the last announcement
+    approach_steps: int | None = None     # steps from first within 500 m of the target touchdown point to touchdown
 
     def to_json(self) -> str:
         return json.dumps(asdict(self))
@@ -95,20 +114,11 @@ def reset_zones(world) -> None:
     world.collision.zones = zs
 
 
-def place_blocking_zone(path: np.ndarray, position: np.ndarray, radius: float, name: str,
-                        floor_m: float, ceiling_m: float) -> NoFlyZone | None:
-    """A circle across the remaining leg `path` [K, >=2] (from the aircraft on): centred on the leg
-    halfway along what is left, but at least radius + 500 m from the aircraft and radius + 300 m short
-    of the leg's end so neither is inside. None when the leg is too short to block."""
-    pts = np.vstack([np.asarray(position, dtype=float)[:2], np.asarray(path, dtype=float)[:, :2]])
-    seg = np.hypot(*np.diff(pts, axis=0).T)
-    cum = np.concatenate([[0.0], np.cumsum(seg)])
-    total = cum[-1]
-    lo, hi = radius + 500.0, total - radius - 300.0
-    if hi < lo:
-        return None
-    s = float(np.clip(0.5 * total, lo, hi))
-    centre = (float(np.interp(s, cum, pts[:, 0])), float(np.interp(s, cum, pts[:, 1])))
+def place_blocking_zone(state: np.ndarray, radius: float, name: str, floor_m: float, ceiling_m: float,
+                        dt_s: float) -> NoFlyZone:
+    """A circle across the aircraft's track, by the rule mission control uses (scenarios.zone_placement)."""
+    centre = blocking_circle_centre(float(state[0]), float(state[1]), float(state[3]), float(state[SPEED]), radius,
+                                    dt_s)
     return NoFlyZone(name, floor_m, ceiling_m, centre=centre, radius=radius)
 
 
@@ -135,6 +145,7 @@ class MissionRun:
         self.guide = self.agent.guide
         self.events: list[str] = []
         self.trace: list[dict] = []
+        self.victim_chosen: int | None = None
 
     # ----- mission logic ------------------------------------------------------------------------
     def _events(self, t: int, action) -> tuple[list[NoFlyZone], bool]:
@@ -147,17 +158,17 @@ class MissionRun:
                 w.zones.set_active(spec.name, True)
                 zones.append(w.declared_zones[spec.name])
         for k, ev in enumerate(s.events):
-            if ev.step != t or ev.kind != "no_fly_zone":
+            if ev.step != t:
+                continue
+            if ev.kind == "remove_mission_edge":
+                changed |= self._remove_mission_edge(t)
                 continue
             if ev.placement == "declared":
                 w.zones.set_active(ev.zone, True)
                 zones.append(w.declared_zones[ev.zone])
                 continue
-            zone = place_blocking_zone(self.guide.leg_path(action, self.truth), self.truth[:2], ev.radius_m,
-                                       f"event-{k}-t{t}", ev.floor_m, ev.ceiling_m)
-            if zone is None:
-                self.events.append(f"t={t}: leg too short to block, no zone placed")
-                continue
+            zone = place_blocking_zone(self.truth, ev.radius_m, f"event-{k}-t{t}", ev.floor_m, ev.ceiling_m,
+                                       w.model.vehicle.dt_s)
             w.zones.add(zone, active=True)
             zones.append(zone)
         for z in zones:
@@ -179,6 +190,17 @@ class MissionRun:
                 self.guide.on_ceiling(report.ceiling_m, self.belief.particles)
                 changed = True
         return zones, changed
+
+    def _remove_mission_edge(self, t: int) -> bool:
+        """The paper's scenario 2: the edge from the belief's region to its move's target goes."""
+        move = getattr(self.guide, "current_move", None)
+        edge = move(self.belief.particles) if move is not None else None
+        if edge is None:
+            self.events.append(f"t={t}: remove_mission_edge: no current roadmap move (guide {self.options.guide_kind})")
+            return False
+        self.guide.remove_edges([edge], self.belief.particles)
+        self.events.append(f"t={t}: mission edge {edge[0]}-{edge[1]} removed")
+        return True
 
     # ----- the truth ----------------------------------------------------------------------------
     def _truth_step(self, action: Action, zone: int, t: int) -> tuple[np.ndarray, float, str]:
@@ -220,11 +242,16 @@ class MissionRun:
         planning_s, episodes, model_steps, upd_ms, move_ms, updates = 0.0, 0, 0, 0.0, 0.0, 0
         mission_action = None
         agent = self.agent
+        approach = ApproachClock(self.world)
+        last_announcement = max([v.announced_step for v in self.world.victims], default=0)
         try:
             for t in range(self.max_steps):
                 zones, changed = self._events(t, mission_action) if t > 0 else ([], False)
                 decision = agent.decide(changed, zones)
                 mission_action, planner, env_action = decision.mission_action, decision.planner, decision.action
+                if t == last_announcement:
+                    self.victim_chosen = mission_action.victim
+                approach.observe(t, self.truth, mission_action)
                 if o.trace:
                     q, counts = planner.abt.action_values()
                     if planner.problem.landing:
@@ -244,6 +271,7 @@ class MissionRun:
                 weight *= gamma
                 if outcome == "landed":
                     victim = mission_action.victim
+                    approach.touchdown(t)
                     self.events.append(f"t={t}: landed, {self.world.victims[victim].name} on board")
                     self.truth = nxt
                     agent.landed(victim)
@@ -278,7 +306,18 @@ class MissionRun:
             planning_s_per_step=planning_s / max(updates, 1), episodes_per_step=episodes / max(updates, 1),
             model_steps_per_s=model_steps / planning_s if planning_s > 0 else 0.0,
             belief_update_ms=upd_ms / max(updates, 1), root_move_ms=move_ms / max(updates, 1),
-            events=list(self.events))
+            events=list(self.events), **self._report_fields(approach))
+
+    def _report_fields(self, approach: ApproachClock) -> dict:
+        o, g = self.options, self.guide
+        roadmap = o.guide_kind == "roadmap"
+        chosen = self.victim_chosen
+        return {"guide": o.guide_kind, "roadmap": getattr(g, "roadmap_label", None) if roadmap else None,
+                "roadmap_seed": (int(g.roadmap.config.seed) if roadmap else None),
+                "mission_solver": o.mission_solver if roadmap else None, "region": o.region_mode,
+                "policy_versions": int(getattr(g, "policy_version", 0)),
+                "victim_chosen": self.world.victims[chosen].name if chosen is not None else None,
+                "approach_steps": approach.steps}
 
 
 def summarize(results: list[MissionResult]) -> dict:
@@ -300,7 +339,24 @@ def summarize(results: list[MissionResult]) -> dict:
         "mean_model_steps_per_s": mean([r.model_steps_per_s for r in results]),
         "mean_belief_update_ms": mean([r.belief_update_ms for r in results]),
         "mean_root_move_ms": mean([r.root_move_ms for r in results]),
+        "victims_chosen": _counts(r.victim_chosen for r in results),
+        "approach_steps_median": _percentile([r.approach_steps for r in results], 50),
+        "approach_steps_p90": _percentile([r.approach_steps for r in results], 90),
+        "mean_policy_versions": mean([r.policy_versions for r in results]),
     }
+
+
+def _counts(values) -> dict:
+    out: dict = {}
+    for v in values:
+        key = str(v)
+        out[key] = out.get(key, 0) + 1
+    return out
+
+
+def _percentile(values, q: float) -> float | None:
+    xs = [v for v in values if v is not None]
+    return float(np.percentile(xs, q)) if xs else None
 
 
 def check_options(options: MissionOptions) -> None:

@@ -1,53 +1,91 @@
-"""The real mission guide: the SSP's policy over the SPARS roadmap (planners.ssp, planners.roadmap).
+"""The paper's mission guide: the SSP's policy over the SPARS roadmap (planners.ssp, planners.roadmap).
 
-Regions are the roadmap's Voronoi regions (3-D nearest vertex). Per step the mission state is the
-belief's region (max-mass or mean-state, `region_mode`), its mean fuel and ceiling, and the mission
-status (at capacity, attempted victims); the SSP's action there picks the POMDP. The rollout table
-is the policy tabulated over every vertex for that fuel, ceiling and status:
+Each step the belief's mission state is its Voronoi region of the roadmap (3-D nearest vertex of the
+particles holding most mass, or of the mean state: `region_mode`), its mean fuel and ceiling and the
+mission status (at capacity, attempted victims). The SSP's policy from that state decides *what*
+(which victim, or deliver) and *which way* (the route over the roadmap, read as the most likely
+outcome of each action: `policy_path`). The rollouts fly that route as a corridor, not as a string
+of 3-D points:
 
-  move(v, v')  -> steer to v' (the next region's vertex)
-  pick-up_i    -> steer to victim i's landing-zone touchdown point and land (landing sites)
-  give-up/goal -> steer to the hospital
-  ctg_steps[v] =  the policy's expected cost from v (seconds) / the step duration
+- horizontally, along the route's polyline (pure pursuit, as the straight-line guide's legs), with
+  the route pulled taut where a straight segment stays as low as the route itself (or below the
+  ceiling) and clear of the active no-fly zones (`corridor`): SPARS's stretch bound t = 2 lets a
+  route double back, and the vertices' altitudes are random samples of the free space;
+- vertically, in the band between terrain clearance and the ceiling: the leg table asks for the
+  terrain ahead plus the cruise clearance, never for a vertex's sampled altitude;
+- near the victim, the leg's last 1.5 km are landing sites: the mission action becomes `pick-up`
+  (the landing POMDP) exactly as with the straight-line legs.
 
-Events use the SSP's incremental replanning (planners.ssp.replan.MissionPlanner): a no-fly zone
-removes every roadmap edge it cuts (`edge_pairs_crossing_zones`), a reported victim is added, a
-ceiling report replans from the reported ceiling.
+The route is re-read from the policy when the policy changes (a new version: zone, victim, ceiling
+report, an unflyable edge), when the mission status changes (a pick-up), when the policy's objective
+from the current region changes, or when the belief has left the corridor (`off_route_m`).
 """
 from __future__ import annotations
+
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from planners.heli.config import HeliPOMDPConfig, SteeringParams
+from planners.heli.corridor import pull_taut
 from planners.heli.guide import GuideTable, MissionAction
-from planners.heli.straight_line import goal_entry_top, pickup_leg
+from planners.heli.straight_line import (Leg, StraightLineConfig, StraightLineGuide, detour_leg, pickup_leg)
+from planners.roadmap.cache import load_roadmap_file
 from scenarios.helicopter import CEILING, FUEL
+
+
+@dataclass(frozen=True)
+class RouteObjective:
+    """What the policy's route from a mission state leads to."""
+
+    victim: int | None              # index into world.victims of the first pick-up, None: deliver
+    to_objective: tuple[int, ...]   # vertices up to the victim's vertex (or to the hospital)
+    after: tuple[int, ...]          # vertices from the victim's vertex to the hospital (pick-up routes)
+    end: str                        # policy_path's end: "goal", "give-up", "unknown", "max-steps"
+
+
+@dataclass
+class Route:
+    objective: RouteObjective
+    guide: StraightLineGuide        # the corridor legs, tabulated
+    version: int                    # the policy version it was read from
+    status_key: tuple
 
 
 class RoadmapGuide:
     def __init__(self, world, roadmap, status, *, pomdp: HeliPOMDPConfig | None = None,
                  steering: SteeringParams | None = None, region_mode: str = "mass", solver: str = "sweep",
-                 budget_s: float = 10.0, deliver_agl_m: float = 300.0) -> None:
+                 budget_s: float = 10.0, legs: StraightLineConfig | None = None,
+                 off_route_m: float = 1500.0, label: str | None = None, synchronous: bool = True) -> None:
         from planners.roadmap.mission import mission_graph, mission_spec
         from planners.roadmap.regions import VoronoiRegions
         from planners.ssp.replan import MissionPlanner
+        from planners.ssp.worker import MissionWorker
 
         if region_mode not in ("mass", "mean"):
             raise ValueError(f"region mode must be 'mass' or 'mean', got {region_mode!r}")
         self.world, self.roadmap, self.status = world, roadmap, status
+        self.roadmap_label = label
         self.pomdp = pomdp or HeliPOMDPConfig()
         self.steering = steering or SteeringParams()
-        self.region_mode, self.budget_s = region_mode, budget_s
+        self.legs = replace(legs or StraightLineConfig(), region_mode=region_mode)
+        self.region_mode, self.budget_s, self.off_route_m = region_mode, budget_s, off_route_m
         self.regions = VoronoiRegions(roadmap.positions)
         self.positions = np.asarray(roadmap.positions, dtype=np.float64)
         h = world.hospital
-        self.hospital_target = np.array([h.north, h.east, h.elevation + deliver_agl_m])
+        self.hospital_target = np.array([h.north, h.east, h.elevation + self.legs.deliver_agl_m])
         victims = [world.victims[i] for i in sorted(status.known)]
-        self.planner = MissionPlanner(mission_graph(roadmap), mission_spec(roadmap, world, victims=victims),
-                                      solver=solver)
-        self._legs = {i: pickup_leg(world, i, world.start_state[:3], self.steering) for i in range(len(world.victims))}
+        planner = MissionPlanner(mission_graph(roadmap), mission_spec(roadmap, world, victims=victims), solver=solver)
         self._index_of = {v.name: i for i, v in enumerate(world.victims)}
-        self.planner.plan(self.mission_state(world.start_state[None, :]), budget_s)
+        self.removed_edges: list[tuple[int, int]] = []
+        self.unflyable_reports: list[tuple[int, int]] = []
+        self._route: Route | None = None
+        # The mission planner beside the decision loop (SPEC 9): events go to it, it publishes
+        # versioned policies; a step keeps the snapshot it started with. synchronous=True replans in
+        # the caller's thread (reproducible runs: a fixed number of episodes a step).
+        self.worker = MissionWorker(planner, self.mission_state(world.start_state[None, :]), budget_s=budget_s,
+                                    synchronous=synchronous)
+        self.snapshot = self.worker.wait(1)
 
     # ----- the mission state of a belief -------------------------------------------------------
     def region(self, particles: np.ndarray) -> int:
@@ -64,103 +102,193 @@ class RoadmapGuide:
                             at_capacity=len(st.on_board) >= st.capacity,
                             attempted=frozenset(self.world.victims[i].name for i in st.attempted))
 
+    def _status_key(self) -> tuple:
+        st = self.status
+        return (frozenset(st.known), frozenset(st.attempted), frozenset(st.on_board))
+
+    # ----- reading the policy ------------------------------------------------------------------
+    @property
+    def policy_version(self) -> int:
+        return int(self.snapshot.version)
+
+    def _take_newest(self) -> None:
+        """The newest published policy (never waits for a replan); a failed replan is raised here,
+        in the decision loop that reports it."""
+        self.worker.check()
+        newest = self.worker.latest()
+        if newest is not None:
+            self.snapshot = newest
+
+    def objective(self, state) -> RouteObjective:
+        """The route the policy implies from `state`: the vertices to its first pick-up (or to the
+        hospital), and on from the victim to the hospital."""
+        from planners.ssp.queries import policy_path
+
+        policy = self.snapshot.policy
+        path = policy_path(policy, state)
+        vertices = _without_repeats(path.vertices)
+        actions = [(a.kind, a.target_vertex, a.victim_id) for a in path.actions]
+        end = path.end
+        if end == "unknown":   # SSiPP never reached this state: walk its (hole-free) table instead
+            vertices, actions, end = self._table_walk(state)
+        for kind, target, victim_id in actions:
+            if kind == "pick-up":
+                k = vertices.index(int(target))
+                return RouteObjective(self._index_of[victim_id], tuple(vertices[:k + 1]), tuple(vertices[k:]), end)
+        return RouteObjective(None, tuple(vertices), (), end)
+
+    def _table_walk(self, state) -> tuple[list[int], list[tuple], str]:
+        """The route by the policy tabulated at the state's fuel, ceiling and flags (what the rollouts'
+        table of the paper reads), flags updated after a pick-up; no step may revisit a vertex."""
+        from planners.ssp.queries import describe_action, table_indices, vertex_actions
+
+        problem = self.snapshot.problem
+        level, cidx, flags = table_indices(problem, state)
+        v = int(state.vertex)
+        vertices, actions, seen = [v], [], {(v, flags)}
+        for _ in range(problem.n_vertices + len(problem.spec.victims) + 1):
+            acts, _ = vertex_actions(self.snapshot, level, cidx, flags)
+            a = int(acts[v])
+            described = describe_action(problem, a, 0)
+            if a < 0:
+                return vertices, actions, "goal"
+            if described.kind == "give-up":
+                return vertices, actions, "give-up"
+            actions.append((described.kind, described.target_vertex, described.victim_id))
+            if described.kind == "pick-up":
+                flags |= 1 | (1 << (1 + a - problem.n_moves))
+            else:
+                v = int(described.target_vertex)
+                vertices.append(v)
+            if (v, flags) in seen:
+                return vertices, actions, "loop"
+            seen.add((v, flags))
+        return vertices, actions, "max-steps"
+
+    def _build_route(self, particles: np.ndarray, objective: RouteObjective) -> Route:
+        ceiling = float(np.mean(particles[:, CEILING]))
+        mean = particles[:, :3].mean(axis=0)
+        zones = self.world.zones.active_zones()
+        legs: list[Leg] = []
+        if objective.victim is not None:
+            pick = pickup_leg(self.world, objective.victim, mean, self.steering)
+            pts = self._corridor([mean, *self.positions[list(objective.to_objective)], pick.points[-1]], ceiling, zones)
+            legs.append(Leg("pickup", pts, pick.victim, pick.zone_id, pick.capture_m))
+            after = [pick.points[-1], *self.positions[list(objective.after)], self.hospital_target]
+            legs.append(Leg("deliver", self._corridor(after, ceiling, zones)))
+        else:
+            through = list(objective.to_objective) if objective.end == "goal" else []  # give-up: straight home
+            legs.append(Leg("deliver", self._corridor([mean, *self.positions[through], self.hospital_target],
+                                                      ceiling, zones)))
+        legs = [detour_leg(self.world, leg, self.legs) for leg in legs]
+        guide = StraightLineGuide(self.world, legs, self.legs, self.pomdp, self.steering)
+        return Route(objective, guide, self.policy_version, self._status_key())
+
+    def _corridor(self, points, ceiling_m: float, zones) -> np.ndarray:
+        pts = np.array(points, dtype=np.float64)
+        ground = self.world.terrain.surface(pts[1:-1, 0], pts[1:-1, 1])
+        pts[1:-1, 2] = ground   # inner points ask for terrain clearance only (the leg table adds it)
+        return pull_taut(self.world, pts, ceiling_m, self.steering, zones, self.legs.zone_check_m)
+
+    def _route_for(self, particles: np.ndarray) -> Route:
+        self._take_newest()
+        state = self.mission_state(particles)
+        objective = self.objective(state)
+        r = self._route
+        stale = (r is None or r.version != self.policy_version or r.status_key != self._status_key()
+                 or r.objective.victim != objective.victim or self._off_route(r, particles))
+        if stale:
+            self._route = self._build_route(particles, objective)
+        return self._route
+
+    def _off_route(self, route: Route, particles: np.ndarray) -> bool:
+        from shapely.geometry import LineString, Point
+
+        mean = particles[:, :2].mean(axis=0)
+        line = LineString(route.guide.leg.points[:, :2])
+        return line.distance(Point(mean)) > self.off_route_m
+
     # ----- MissionGuide ------------------------------------------------------------------------
     def mission_action(self, particles: np.ndarray) -> MissionAction:
+        route = self._route_for(particles)
+        action = route.guide.mission_action(particles)
         state = self.mission_state(particles)
-        advice = self.planner.advise(state, self.budget_s)
-        detail = {"ssp": advice.kind, "expected_cost_s": advice.expected_cost_s,
-                  "fuel_kg": state.fuel_kg, "ceiling_m": state.ceiling_m}
-        if advice.kind == "pick-up":
-            victim = self._index_of[advice.victim_id]
-            leg = self._legs[victim]
-            return MissionAction("pickup", tuple(leg.points[-1]), victim, state.vertex, leg.zone_id, detail)
-        kind = "deliver" if self.status.goal_conditions else "move"
-        if advice.kind == "move":
-            return MissionAction(kind, tuple(self.positions[advice.target_vertex]), None, state.vertex, -1,
-                                 {**detail, "target_vertex": advice.target_vertex})
-        return MissionAction("deliver", tuple(self.hospital_target), None, state.vertex, -1, detail)
+        sid = self.snapshot.problem.encode(state)
+        detail = {"ssp_region": state.vertex, "fuel_kg": state.fuel_kg, "ceiling_m": state.ceiling_m,
+                  "expected_cost_s": float(self.snapshot.policy.value[sid]), "policy_version": self.policy_version,
+                  "route": list(route.objective.to_objective), "route_end": route.objective.end,
+                  "victim_chosen": route.objective.victim}
+        nxt = [v for v in route.objective.to_objective if v != state.vertex]
+        if nxt:
+            detail["target_vertex"] = int(nxt[0])
+        return replace(action, region=state.vertex if action.kind != "pickup" else action.region, detail=detail)
 
     def table(self, action: MissionAction) -> GuideTable:
-        problem, policy = self.planner.problem, self.planner.policy
-        from planners.ssp.model import MissionState
-
-        fuel = float(action.detail.get("fuel_kg", self.world.start_state[FUEL]))
-        ceiling = float(action.detail.get("ceiling_m", self.world.start_state[CEILING]))
-        st = self.status
-        probe = MissionState(0, fuel, ceiling, len(st.on_board) >= st.capacity,
-                             frozenset(self.world.victims[i].name for i in st.attempted))
-        level, cidx, _, flags = (int(x) for x in problem.components(problem.encode(probe)))
-        v = np.arange(problem.n_vertices)
-        sids = np.ravel_multi_index((np.full_like(v, level), np.full_like(v, cidx), v, np.full_like(v, flags)),
-                                    problem.shape)
-        acts = policy.action[sids]
-        values = policy.value[sids]
-        targets = np.repeat(self.hospital_target[None, :], v.shape[0], axis=0)
-        landing = np.zeros(v.shape[0], dtype=bool)
-        moves = (acts >= 0) & (acts < problem.n_moves)
-        targets[moves] = self.positions[problem.edge_target[acts[moves]]]
-        picks = (acts >= problem.n_moves) & (acts < problem.giveup_action)
-        zone_id, capture = -1, 30.0
-        for k in np.flatnonzero(picks):
-            victim = self._index_of[problem.spec.victims[acts[k] - problem.n_moves].victim_id]
-            leg = self._legs[victim]
-            targets[k] = leg.points[-1]
-            landing[k] = True
-            if action.kind == "pickup" and victim == action.victim:
-                zone_id, capture = leg.zone_id, leg.capture_m
-        if action.kind == "pickup":
-            leg = self._legs[action.victim]
-            targets[:] = leg.points[-1]
-            landing[:] = True
-            zone_id, capture = leg.zone_id, leg.capture_m
-        finite = np.isfinite(values)
-        worst = float(values[finite].max()) if finite.any() else 0.0
-        ctg = np.where(finite, values, worst) / self.world.model.vehicle.dt_s
-        rewards = self.pomdp.rewards
-        final = rewards.goal if action.kind == "deliver" else rewards.land_success
-        # The SSP's values already climb and descend along the (3-D) roadmap; the goal sphere's entry
-        # height still bounds a deliver leg flown above the vertices.
-        top = goal_entry_top(self.world, self.pomdp) if action.kind == "deliver" else np.inf
-        return GuideTable(self.positions, targets, landing, np.maximum(ctg, 0.0), metric_3d=True,
-                          final_reward=final, landing_zone_id=zone_id, capture_m=capture, final_top_m=top)
+        return self._route.guide.table(action)
 
     def target_for(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return self.table(self.mission_action(states)).target_for(states)
+        return self._route_for(states).guide.target_for(states)
 
     def leg_path(self, action: MissionAction, position: np.ndarray) -> np.ndarray:
-        """The current move: from the region's vertex to the target (scenario 2 blocks it)."""
-        return np.array([self.positions[action.region, :2], np.asarray(action.target)[:2]])
+        """The rest of the current corridor leg (horizontal waypoints)."""
+        return self._route.guide.leg_path(action, position)
+
+    def current_move(self, particles: np.ndarray) -> tuple[int, int] | None:
+        """The roadmap edge of the current move: (region vertex, next vertex of the route), or None."""
+        state = self.mission_state(particles)
+        route = self._route_for(particles)
+        path = list(route.objective.to_objective)
+        if state.vertex in path and path.index(state.vertex) + 1 < len(path):
+            return state.vertex, path[path.index(state.vertex) + 1]
+        return None
+
+    # ----- events: to the mission planner beside the loop ------------------------------------------
+    @property
+    def planner(self):
+        """The mission planner (owned by the worker's thread: read `snapshot` from the decision loop)."""
+        return self.worker.planner
 
     def on_zones(self, zones: list, particles: np.ndarray) -> None:
         from planners.roadmap.regions import edge_pairs_crossing_zones
 
         pairs = edge_pairs_crossing_zones(self.roadmap, zones, margin_m=self.world.model.vehicle.radius_m)
-        self.planner.remove_edges(pairs, self.mission_state(particles), self.budget_s)
+        self.remove_edges(pairs, particles)
+
+    def remove_edges(self, pairs, particles: np.ndarray, reason: str = "no-fly zone") -> int:
+        pairs = [tuple(int(x) for x in p) for p in pairs]
+        self.removed_edges.extend(pairs)
+        return self.worker.remove_edges(pairs, self.mission_state(particles), reason)
+
+    def report_unflyable(self, u: int, v: int, particles: np.ndarray) -> int:
+        """The trajectory planner cannot fly edge u-v (the paper's feedback loop): removed, replanned."""
+        self.unflyable_reports.append((int(u), int(v)))
+        self._route = None
+        return self.worker.report_unflyable(int(u), int(v), self.mission_state(particles))
 
     def on_victim(self, victim: int, particles: np.ndarray) -> None:
         from planners.roadmap.mission import mission_victim
 
-        self.planner.add_victim(mission_victim(self.roadmap, self.world, self.world.victims[victim]),
-                                self.mission_state(particles), self.budget_s)
+        v = mission_victim(self.roadmap, self.world, self.world.victims[victim])
+        self.worker.add_victim(v, self.mission_state(particles))
 
     def on_pickup(self, victim: int, particles: np.ndarray) -> None:
-        self.planner.advise(self.mission_state(particles), self.budget_s)
+        self._route = None   # the status changed: the next step reads the route on from here
 
     def on_ceiling(self, ceiling_m: float, particles: np.ndarray) -> None:
-        self.planner.report_ceiling(ceiling_m, self.mission_state(particles), self.budget_s)
+        self.worker.report_ceiling(ceiling_m, self.mission_state(particles))
+
+    def close(self) -> None:
+        self.worker.close()
+
+
+def _without_repeats(vertices) -> list[int]:
+    out: list[int] = []
+    for v in vertices:
+        if not out or out[-1] != int(v):
+            out.append(int(v))
+    return out
 
 
 def load_roadmap(world, path, flag: str = "--roadmap"):
-    """A saved roadmap (`sm2p roadmap build`), checked to be of this world's free space; UserError
-    naming `flag` when the file is not one, or was built for another world."""
-    from planners.roadmap.roadmap import Roadmap
-    from planners.roadmap.space import FreeSpace
-    from scenarios.errors import UserError
-
-    try:
-        peek = Roadmap.load(path)
-        c = peek.config
-        space = FreeSpace.for_world(world, c.ceiling_m, c.clearance_m, c.motion_step_m)
-        return Roadmap.load(path, expect=space.fingerprint())
-    except UserError as exc:
-        raise UserError(f"{flag} {exc}") from None
+    """A saved roadmap checked against this world (see planners.roadmap.cache.load_roadmap_file)."""
+    return load_roadmap_file(world, path, flag)

@@ -19,14 +19,26 @@ def mission_graph(roadmap: Roadmap) -> MissionGraph:
     return MissionGraph(roadmap.positions, roadmap.edges, roadmap.lengths)
 
 
-def victim_vertex(roadmap: Roadmap, world, victim, regions: VoronoiRegions | None = None) -> int:
-    """The vertex closest to a victim (a `scenarios.world.Site`): its site guard if the roadmap has
-    one, else the region of the point site_agl_m above it."""
-    if victim.name in roadmap.site_names:
-        return roadmap.site_vertex(victim.name)
+def site_vertex_at(roadmap: Roadmap, world, name: str, north: float, east: float,
+                   regions: VoronoiRegions | None = None, tolerance_m: float = 1.0) -> int:
+    """The vertex of a ground site: the roadmap's guard of that site when one stands above this very
+    point (matched by position, not by name: a companion names victims by upload order), else the
+    region of the point site_agl_m above it."""
+    if name in roadmap.site_names:
+        v = roadmap.site_vertex(name)
+        if np.hypot(roadmap.positions[v, 0] - north, roadmap.positions[v, 1] - east) <= tolerance_m:
+            return v
+    for v in roadmap.site_vertices:
+        if np.hypot(roadmap.positions[v, 0] - north, roadmap.positions[v, 1] - east) <= tolerance_m:
+            return int(v)
     regions = regions or VoronoiRegions(roadmap.positions)
-    ground = float(world.terrain.surface(victim.north, victim.east))
-    return regions.region_of((victim.north, victim.east, ground + roadmap.config.site_agl_m))
+    ground = float(world.terrain.surface(north, east))
+    return regions.region_of((north, east, ground + roadmap.config.site_agl_m))
+
+
+def victim_vertex(roadmap: Roadmap, world, victim, regions: VoronoiRegions | None = None) -> int:
+    """The vertex closest to a victim (a `scenarios.world.Site`)."""
+    return site_vertex_at(roadmap, world, victim.name, victim.north, victim.east, regions)
 
 
 def mission_victim(roadmap: Roadmap, world, victim, regions: VoronoiRegions | None = None) -> Victim:
@@ -42,7 +54,8 @@ def mission_spec(roadmap: Roadmap, world, victims=None, **overrides) -> MissionS
         victims = [v for v in world.victims if v.announced_step == 0]
     levels = tuple(int(round(c)) for c in s.weather.levels_m)
     initial = min(levels, key=lambda c: abs(c - s.weather.ceiling_m))
-    values = dict(hospital_vertex=roadmap.site_vertex("hospital"),
+    h = world.hospital
+    values = dict(hospital_vertex=site_vertex_at(roadmap, world, "hospital", h.north, h.east, regions),
                   victims=tuple(mission_victim(roadmap, world, v, regions) for v in victims),
                   full_tank_kg=float(s.fuel.full_kg), fuel_level_kg=float(s.fuel.level_kg),
                   initial_ceiling_m=int(initial), ceiling_levels_m=levels)

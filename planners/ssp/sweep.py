@@ -22,7 +22,7 @@ from planners.ssp.model import MissionSSP, MissionState
 from planners.ssp.policy import Policy
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # the mission worker replans beside the decision thread
 def _sweep_levels(model, lo, hi, values, actions, expect):
     """Solve levels lo..hi-1 in place. values/actions/expect are [levels, ceilings, vertices, flags];
     expect[f, c] = E[V(f, c', ., .)] over the next ceiling c' (all actions move the ceiling alike)."""
