@@ -37,6 +37,7 @@ from numba import njit
 
 from scenarios.helicopter import (ALT, CEILING, EAST, NAVIGATION_ACTIONS, NORTH, YAW, HelicopterModel, eq2_step,
                                   wrap_angle)
+from scenarios.jit import FASTMATH
 
 LAND_ACTION = 7  # scenarios.helicopter.Action.LAND: the state is held
 _NAVIGATION = tuple(int(a) for a in NAVIGATION_ACTIONS)
@@ -119,7 +120,7 @@ def filterpy_resampler(name: str) -> Callable[[np.ndarray, np.random.Generator],
     return resample
 
 
-@njit(cache=True, nogil=True, fastmath=True)
+@njit(cache=True, nogil=True, fastmath=FASTMATH)
 def propagate_kernel(states, action, rates, sigma, rng, dt, v_max, fuel_burn):
     """Eq. 2 with control noise, in place, for every particle (same draws as HelicopterModel.step)."""
     if action == LAND_ACTION:
@@ -131,7 +132,7 @@ def propagate_kernel(states, action, rates, sigma, rng, dt, v_max, fuel_burn):
         eq2_step(states, states, k, alpha, dh, dth, dt, v_max, fuel_burn)
 
 
-@njit(cache=True, nogil=True, fastmath=True)
+@njit(cache=True, nogil=True, fastmath=FASTMATH)
 def propagate_deviating_kernel(states, action, others, deviation_prob, rates, sigma, rng, dt, v_max, fuel_burn):
     """As propagate_kernel, but each particle flies one of `others` (uniformly) with `deviation_prob`."""
     for k in range(states.shape[0]):

@@ -15,6 +15,7 @@ import fcl
 import numpy as np
 from numba import njit
 
+from scenarios.jit import FASTMATH
 from scenarios.no_fly import ZoneSet
 from scenarios.obstacles import ObstacleSet
 from scenarios.terrain import Terrain
@@ -27,7 +28,7 @@ class Hit(IntEnum):
     NO_FLY_ZONE = 3
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=FASTMATH)
 def terrain_clearance_kernel(z, n0, e0, cell, points):
     """Distance from each point to the tangent plane of the surface below it (sea surface at 0)."""
     rows, cols = z.shape

@@ -14,6 +14,8 @@ from enum import IntEnum
 import numpy as np
 from numba import njit
 
+from scenarios.jit import FASTMATH
+
 NORTH, EAST, ALT, YAW, SPEED, FUEL, CEILING = range(7)
 STATE_DIM = 7
 OBS_DIM = 4  # north, east, altitude, heading
@@ -127,7 +129,7 @@ def wrap_angle(a):
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
-@njit(cache=True, fastmath=True, inline="always")
+@njit(cache=True, fastmath=FASTMATH, inline="always")
 def eq2_step(src, dst, k, alpha, dh, dth, dt, v_max, fuel_burn):
     """Eq. 2 for row k: position moves with the speed and heading held over the step."""
     yaw = src[k, 3]
@@ -142,7 +144,7 @@ def eq2_step(src, dst, k, alpha, dh, dth, dt, v_max, fuel_burn):
     dst[k, 6] = src[k, 6]
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=FASTMATH)
 def _noisy_step_kernel(states, actions, rates, rng, sigma, dt, v_max, fuel_burn, out):
     for k in range(states.shape[0]):
         a = actions[k]
@@ -152,14 +154,14 @@ def _noisy_step_kernel(states, actions, rates, rng, sigma, dt, v_max, fuel_burn,
         eq2_step(states, out, k, alpha, dh, dth, dt, v_max, fuel_burn)
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=FASTMATH)
 def _deterministic_step_kernel(states, actions, rates, dt, v_max, fuel_burn, out):
     for k in range(states.shape[0]):
         a = actions[k]
         eq2_step(states, out, k, rates[a, 0], rates[a, 1], rates[a, 2], dt, v_max, fuel_burn)
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=FASTMATH)
 def _log_likelihood_kernel(obs, states, sigma):
     out = np.empty(states.shape[0])
     two_pi = 2.0 * np.pi

@@ -13,6 +13,8 @@ import shapely
 from numba import njit
 from shapely.geometry import Point, Polygon
 
+from scenarios.jit import FASTMATH
+
 
 @dataclass(frozen=True)
 class NoFlyZone:
@@ -135,7 +137,7 @@ class ZoneSet:
         return shapely.union_all([z.shape() for z in act]) if act else None
 
 
-@njit(cache=True, fastmath=True, inline="always")
+@njit(cache=True, fastmath=FASTMATH, inline="always")
 def _prism(horizontal, alt, floor, ceil):
     vertical = max(floor - alt, alt - ceil)
     if horizontal <= 0.0 and vertical <= 0.0:
@@ -143,7 +145,7 @@ def _prism(horizontal, alt, floor, ceil):
     return np.hypot(max(horizontal, 0.0), max(vertical, 0.0))
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=FASTMATH)
 def zone_clearance(points, circles, verts, offsets, limits, boxes, margin):
     out = np.full(points.shape[0], np.inf)
     for k in range(points.shape[0]):

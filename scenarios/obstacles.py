@@ -14,6 +14,8 @@ import fcl
 import numpy as np
 from numba import njit
 
+from scenarios.jit import FASTMATH
+
 CYLINDER, BOX, CAPSULE = 0, 1, 2
 # packed row: kind, then up to 8 parameters
 #   cylinder: n, e, base, top, radius
@@ -157,7 +159,7 @@ class ObstacleSet:
                                   self.cell_start, self.cell_items, margin)
 
 
-@njit(cache=True, fastmath=True, inline="always")
+@njit(cache=True, fastmath=FASTMATH, inline="always")
 def primitive_distance(row, n, e, h):
     """Signed-ish distance from a point to one packed primitive (<= 0 inside)."""
     kind = int(row[0])
@@ -185,7 +187,7 @@ def primitive_distance(row, n, e, h):
     return np.sqrt((pn - t * bn) ** 2 + (pe - t * be) ** 2 + (ph - t * bh) ** 2) - row[7]
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=FASTMATH)
 def obstacle_clearance(points, packed, origin, cell, rows, cols, start, items, margin):
     out = np.full(points.shape[0], np.inf)
     if packed.shape[0] == 0:

@@ -16,6 +16,8 @@ import numpy as np
 import trimesh
 from numba import njit
 
+from scenarios.jit import FASTMATH
+
 
 @dataclass(frozen=True)
 class Raster:
@@ -32,7 +34,7 @@ class Raster:
         return self.n0, self.n0 + (rows - 1) * self.cell, self.e0, self.e0 + (cols - 1) * self.cell
 
 
-@njit(cache=True, fastmath=True, inline="always")
+@njit(cache=True, fastmath=FASTMATH, inline="always")
 def bilinear_at(z, n0, e0, cell, north, east):
     """Bilinear elevation at one point (for other compiled loops); off the raster reads the nearest edge."""
     rows, cols = z.shape
@@ -48,7 +50,7 @@ def bilinear_at(z, n0, e0, cell, north, east):
     return a * (1 - di) + b * di
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=FASTMATH)
 def raster_bilinear(z, n0, e0, cell, north, east):
     """Bilinear elevation at many points; points off the raster read the nearest edge sample."""
     out = np.empty(north.shape[0])
@@ -57,7 +59,7 @@ def raster_bilinear(z, n0, e0, cell, north, east):
     return out
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=FASTMATH)
 def raster_gradient(z, n0, e0, cell, north, east):
     """d(elevation)/d(north), d(elevation)/d(east) of the bilinear surface at many points."""
     rows, cols = z.shape

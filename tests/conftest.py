@@ -2,10 +2,20 @@
 tests that need it skip cleanly when it is absent."""
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
+
+# numba's compiled code for this run only, set before anything imports numba or a kernel module
+# (scenarios/jit.py respects a NUMBA_CACHE_DIR already set): a kernel compiled before the run --
+# perhaps from other sources -- can never be loaded. Subprocesses (`sm2p fly`, the SITL) share it.
+NUMBA_CACHE = tempfile.mkdtemp(prefix="sm2p-test-numba-")
+os.environ["NUMBA_CACHE_DIR"] = NUMBA_CACHE
+atexit.register(shutil.rmtree, NUMBA_CACHE, True)
 
 REPO = Path(__file__).resolve().parents[1]
 REAL_TERRAIN = REPO.parent / "shared" / "data" / "corsica_terrain" / "corsica_lonlat.obj"

@@ -20,6 +20,7 @@ from planners.heli.guide import discounted_value, nearest_site, steps_to_go_one
 from planners.heli.steering import LAND, over_zone, steer_one, surface_at
 from scenarios.collision import terrain_clearance_kernel
 from scenarios.helicopter import eq2_step
+from scenarios.jit import FASTMATH
 from scenarios.no_fly import zone_clearance
 from scenarios.obstacles import obstacle_clearance
 
@@ -57,7 +58,7 @@ def hit_codes(points, W, radius):
     return out
 
 
-@njit(cache=True, fastmath=True, inline="always")
+@njit(cache=True, fastmath=FASTMATH, inline="always")
 def value_to_go(n, e, h, Q, G):
     sites, targets, landing, ctg = G
     steps = steps_to_go_one(sites, ctg, Q[Q_METRIC_3D] > 0.5, Q[Q_FINAL_TOP], n, e, h, Q[Q_CRUISE], Q[Q_CLIMB],
@@ -65,7 +66,7 @@ def value_to_go(n, e, h, Q, G):
     return discounted_value(steps, Q[Q_GAMMA], Q[Q_STEP], Q[Q_FINAL_REWARD])
 
 
-@njit(cache=True, fastmath=True, inline="always")
+@njit(cache=True, fastmath=FASTMATH, inline="always")
 def transition_reward(src, k, dst, j, action, hit, Q, W, L, G):
     """Reward, terminal flag and outcome of src[k] --action--> dst[j] (hit = collision code of dst[j])."""
     z, zn0, ze0, zcell = W[0], W[1], W[2], W[3]
@@ -97,7 +98,7 @@ def transition_reward(src, k, dst, j, action, hit, Q, W, L, G):
     return r, False, OUT_NONE
 
 
-@njit(cache=True, nogil=True, fastmath=True)
+@njit(cache=True, nogil=True, fastmath=FASTMATH)
 def step_kernel(states, actions, action_ids, rates, ctrl_sigma, obs_sigma, rng, Q, W, L, G,
                 out_states, out_obs, out_reward, out_terminal, out_outcome):
     """One noisy eq. 2 step of every row (ABT action indices mapped to Action values by action_ids),
@@ -128,7 +129,7 @@ def step_kernel(states, actions, action_ids, rates, ctrl_sigma, obs_sigma, rng, 
         out_obs[k, 3] = y - two_pi * np.floor(y / two_pi) - np.pi
 
 
-@njit(cache=True, fastmath=True, inline="always")
+@njit(cache=True, fastmath=FASTMATH, inline="always")
 def policy_one(states, k, Q, W, L, G, P):
     """The rollout policy at row k: the region's target, then the steering controller (Action value)."""
     z, zn0, ze0, zcell = W[0], W[1], W[2], W[3]
@@ -146,7 +147,7 @@ def policy_kernel(states, Q, W, L, G, P, out):
         out[k] = policy_one(states, k, Q, W, L, G, P)
 
 
-@njit(cache=True, nogil=True, fastmath=True)
+@njit(cache=True, nogil=True, fastmath=FASTMATH)
 def rollout_kernel(states, depth, rates, ctrl_sigma, rng, Q, W, L, G, P, out_values, out_outcome):
     """Discounted return of the rollout policy from every row for at most `depth` steps, plus the
     value-to-go of the last state when the depth runs out (navigation; Q_TAIL = 0: nothing). Depth-major so that each depth's collision

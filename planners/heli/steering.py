@@ -29,6 +29,7 @@ from planners.heli.config import (S_ACCEL, S_ALT_TOL, S_CLIMB, S_CRUISE_CLEAR, S
                                   S_HEADING_TOL, S_LAND_AGL, S_LAND_SPEED,
                                   S_LOOKAHEAD, S_SAFETY_CLEAR, S_SAMPLE, S_SPEED_TOL, S_STOP_TURN, S_TURN,
                                   S_VMAX)
+from scenarios.jit import FASTMATH
 from scenarios.lz_locator import _row_at
 from scenarios.terrain import bilinear_at
 
@@ -36,13 +37,13 @@ ACCELERATE, DECELERATE, CLIMB, DESCEND, TURN_LEFT, TURN_RIGHT, HOLD, LAND = rang
 LANDING_FAR_M = 2000.0  # beyond this the landing approach cruises like navigation
 
 
-@njit(cache=True, fastmath=True, inline="always")
+@njit(cache=True, fastmath=FASTMATH, inline="always")
 def surface_at(z, n0, e0, cell, n, e):
     """Terrain.surface at one point: the raster's bilinear elevation, the sea surface at 0."""
     return max(bilinear_at(z, n0, e0, cell, n, e), 0.0)
 
 
-@njit(cache=True, fastmath=True, inline="always")
+@njit(cache=True, fastmath=FASTMATH, inline="always")
 def over_zone(lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, n, e):
     """Is (n, e) over the zone(s) of a landing-zone locator (scenarios.lz_locator arrays)?"""
     if ltri.shape[0] == 0:
@@ -50,13 +51,13 @@ def over_zone(lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, n, e):
     return _row_at(e, n, lx0, ly0, 1.0 / lcell, lnx, lny, lstart, ltri, lxy) >= 0
 
 
-@njit(cache=True, fastmath=True, inline="always")
+@njit(cache=True, fastmath=FASTMATH, inline="always")
 def wrap(a):
     y = a + np.pi
     return y - 2.0 * np.pi * np.floor(y / (2.0 * np.pi)) - np.pi
 
 
-@njit(cache=True, fastmath=True, inline="always")
+@njit(cache=True, fastmath=FASTMATH, inline="always")
 def brake_distance(v, dt, dv):
     """Distance flown by braking every step from speed v until stopped (each step moves at its old speed)."""
     d = 0.0
@@ -66,7 +67,7 @@ def brake_distance(v, dt, dv):
     return d
 
 
-@njit(cache=True, fastmath=True, inline="always")
+@njit(cache=True, fastmath=FASTMATH, inline="always")
 def envelope(n, e, h, yaw, step, reach, sample, floor_clear, dh_step, z, zn0, ze0, zcell):
     """Terrain ahead along `yaw` up to `reach`, flown at `step` metres per step.
 
@@ -92,7 +93,7 @@ def envelope(n, e, h, yaw, step, reach, sample, floor_clear, dh_step, z, zn0, ze
     return worst, worst_wait, worst_flat, next_need
 
 
-@njit(cache=True, fastmath=True, inline="always")
+@njit(cache=True, fastmath=FASTMATH, inline="always")
 def steer_one(n, e, h, yaw, v, tn, te, th, landing, can_land, capture,
               z, zn0, ze0, zcell, lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, P):
     """One action (scenarios.helicopter.Action value) for one state; see the module docstring."""
