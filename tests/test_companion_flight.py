@@ -8,6 +8,7 @@ import subprocess
 import sys
 from dataclasses import replace
 
+import pytest
 from pymavlink import mavutil
 
 import sm2p_dialect
@@ -92,6 +93,35 @@ def test_fly_end_to_end_writes_its_files(tmp_path):
         assert sorted(set(steps)) == list(range(8)), path
     plain = mavutil.mavlink_connection(str(tmp_path / "f-companion.tlog"))
     assert plain.recv_match(type="HEARTBEAT") is not None
+
+
+def _advice_of(tlog) -> list:
+    log = sm2p_dialect.connection(str(tlog))
+    out = []
+    while True:
+        m = log.recv_match()
+        if m is None:
+            return out
+        if m.get_type() == "SM2P_ADVICE":
+            out.append((m.step, m.suggested_action, m.expected_value, m.mean_lat, m.mean_lon, m.episodes))
+
+
+@pytest.mark.slow
+def test_one_seed_decides_the_whole_flight(tmp_path):
+    """`sm2p fly` without --seed is the scenario's seed for the SITL *and* the planner: the same flight
+    as --seed 1 (scenario 1's), advice for advice; --seed 2 is another flight."""
+    runs = {}
+    for label, extra in (("default", []), ("seed1", ["--seed", "1"]), ("seed2", ["--seed", "2"])):
+        out = tmp_path / label
+        proc = _fly(out, "--episodes", "16", "--particles", "200", "--max-steps", "5", *extra)
+        assert proc.returncode == 3, proc.stderr
+        summary = json.loads((out / "f-companion.json").read_text())
+        runs[label] = (summary["config"]["seed"], _advice_of(out / "f-companion.tlog"),
+                       json.loads((out / "f.json").read_text()).get("steps"))
+    assert runs["default"][0] == 1 and runs["seed1"][0] == 1 and runs["seed2"][0] == 2
+    assert len(runs["default"][1]) == 5
+    assert runs["default"][1] == runs["seed1"][1]
+    assert runs["seed2"][1] != runs["seed1"][1]
 
 
 def test_fly_and_companion_usage_errors_are_one_line(tmp_path):
