@@ -19,11 +19,16 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from planners.heli.kernels import OUTCOME_NAMES
 from planners.heli.online import OnlinePlanner, StepTiming
 from planners.heli.problem import HeliPOMDP, ZoneChange
 from planners.heli.straight_line import StraightLineMission
 from scenarios.errors import UserError
 from scenarios.helicopter import SPEED, Action
+
+
+UNFLYABLE_PARTICLES = 64   # belief particles whose guided rollouts test the current move each step
+UNFLYABLE_CRASH_FRACTION = 0.25   # a move is doomed when more of them than this end in a collision
 
 
 @dataclass
@@ -89,7 +94,7 @@ class MissionAgent:
         self._planner_key = None
         self.mission_action = None
         self._next_index: int | None = None   # best action after the last observation
-        self._doomed_steps = 0                # consecutive steps whose best Q-hat said crash
+        self._doomed: list[bool] = []        # recent steps: did following the route's steering crash?
 
     # ----- the POMDP of a mission action -----------------------------------------------------
     def _planner_for(self, action) -> tuple[OnlinePlanner, bool]:
@@ -146,20 +151,26 @@ class MissionAgent:
         return Decision(advice, int(index), Action(int(planner.problem.action_ids[index])), planner, fresh)
 
     def _watch_flyability(self, advice, planner: OnlinePlanner, index: int) -> None:
-        """Trajectory -> mission feedback (the paper's loop): when the best manoeuvre of a `move` says
-        crash (Q-hat below half the collision penalty) for `unflyable_steps` steps in a row, the move's
-        roadmap edge is reported unflyable to the mission planner, which removes it and replans."""
-        k = self.options.unflyable_steps
+        """Trajectory -> mission feedback (the paper's loop): the move's roadmap edge is reported
+        unflyable to the mission planner (which removes it and replans) when following the route
+        leads to a crash: in `unflyable_steps` of the last 2 * unflyable_steps - 1 steps, more than a
+        quarter of the mission-guided rollouts from the belief's particles (the trajectory planner's own model of
+        flying the route) end in a collision. The tree may still avoid the crash (turn away,
+        hover), but then the aircraft cannot get on along the edge either; a slow start or a weak
+        tree is no evidence, so nothing is reported for it."""
+        o = self.options
         report = getattr(self.guide, "report_unflyable", None)
-        if k <= 0 or report is None or advice.kind != "move":
-            self._doomed_steps = 0
+        if report is None or advice.kind == "pickup" or o.unflyable_steps <= 0:
+            self._doomed = []
             return
-        q, counts = planner.abt.action_values()
-        doomed = counts[index] > 0 and q[index] < 0.5 * self.options.pomdp.rewards.collision
-        self._doomed_steps = self._doomed_steps + 1 if doomed else 0
-        if self._doomed_steps < k:
+        states = self.belief.sample(UNFLYABLE_PARTICLES, self.planner_rng)
+        _, outcome = planner.problem.rollouts(states, self.planner_rng)
+        doomed = float(np.mean(outcome == OUTCOME_NAMES.index("collision"))) > UNFLYABLE_CRASH_FRACTION
+        k = o.unflyable_steps
+        self._doomed = (self._doomed + [doomed])[-(2 * k - 1):]
+        if sum(self._doomed) < k:
             return
-        self._doomed_steps = 0
+        self._doomed = []
         edge = self.guide.current_move(self.belief.particles)
         if edge is not None:
             report(edge[0], edge[1], self.belief.particles)

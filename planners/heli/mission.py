@@ -61,8 +61,8 @@ class MissionOptions:
     # The mission planner replans in its own thread (the paper's layout) unless the runs must be
     # reproducible: with budget_episodes (or this flag) each event is replanned before the next step.
     synchronous_mission: bool = False
-    # Trajectory -> mission feedback: a move whose best Q-hat says crash for this many steps in a
-    # row is reported unflyable (its edge removed, the SSP replans); 0 switches it off.
+    # Trajectory -> mission feedback: a move whose route-following action's Q-hat says crash for this
+    # many steps in a row is reported unflyable (its edge removed, the SSP replans); 0 switches it off.
     unflyable_steps: int = 3
     region_mode: str = "mass"             # the belief's mission region: "mass" or "mean" (paper)
     exact_collisions: bool = True         # truth by fcl/shapely (False: the compiled batch check)

@@ -234,13 +234,21 @@ class RoadmapGuide:
         return self._route.guide.leg_path(action, position)
 
     def current_move(self, particles: np.ndarray) -> tuple[int, int] | None:
-        """The roadmap edge of the current move: (region vertex, next vertex of the route), or None."""
+        """The roadmap edge of the current move: (region vertex, next vertex of the route) when the
+        belief's region is on the route, else the route's edge nearest to the belief mean (the
+        corridor is pulled taut, so the aircraft can fly through regions off the vertex list)."""
+        from shapely.geometry import LineString, Point
+
         state = self.mission_state(particles)
-        route = self._route_for(particles)
-        path = list(route.objective.to_objective)
-        if state.vertex in path and path.index(state.vertex) + 1 < len(path):
+        path = list(self._route_for(particles).objective.to_objective)
+        if len(path) < 2:
+            return None
+        if state.vertex in path[:-1]:
             return state.vertex, path[path.index(state.vertex) + 1]
-        return None
+        mean = Point(particles[:, :2].mean(axis=0))
+        pairs = list(zip(path[:-1], path[1:]))
+        d = [LineString([self.positions[u, :2], self.positions[v, :2]]).distance(mean) for u, v in pairs]
+        return pairs[int(np.argmin(d))]
 
     # ----- events: to the mission planner beside the loop ------------------------------------------
     @property
