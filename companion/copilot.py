@@ -536,7 +536,8 @@ class Copilot:
                       target_label=label, expected_value=value, region=int(mission.region), episodes=episodes,
                       tree_depth=depth, planning_ms=planning_ms, replans=self.stats.replans, flags=flags,
                       ess=float(info.ess_before) if info is not None else math.nan, mean=mean, std=std,
-                      particles=int(self.belief.particles.shape[0]))
+                      particles=int(self.belief.particles.shape[0]),
+                      policy_version=int(mission.detail.get("policy_version", 0)))
 
     def _fallback(self, obs: Observation) -> Advice:
         """The steering controller of the last good guide on the belief mean, or HOLD without one."""

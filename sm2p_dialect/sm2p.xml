@@ -130,6 +130,8 @@
       <field type="float" name="planning_ms" units="ms">Wall-clock planning time spent on this step's decision.</field>
       <field type="uint16_t" name="replans">Mission planner replans since start (cumulative).</field>
       <field type="uint16_t" name="flags" enum="SM2P_ADVICE_FLAGS" display="bitmask">Advice flags.</field>
+      <extensions/>
+      <field type="uint16_t" name="policy_version">Version of the mission planner's policy this step's advice used (1: the initial plan, +1 per replan the mission planner published; 0: no mission policy, e.g. the straight-line guide). A MAVLink 2 extension: older decoders ignore it.</field>
     </message>
     <message id="27701" name="SM2P_CLOUD_CEILING">
       <description>Cloud-ceiling (cloud base) report from mission control (ground station, system 255, component 190), broadcast: at start, whenever the weather changes and repeated every 12 steps (one minute of simulated time). Flying above the ceiling costs the paper's -10 per step.</description>

@@ -126,6 +126,11 @@ def test_advice_roundtrip_through_a_connection_pair():
         assert msg.get_srcComponent() == 191
         assert math.isclose(msg.expected_value, -412.5)
         assert msg.get_header().mlen > 0 and msg.get_msgbuf()[0] == 0xFD  # MAVLink 2
+        assert msg.policy_version == 0              # the extension, absent from the call: zero
+        client.mav.sm2p_advice_send(5000, 2, 2, 1, 7, 426800000, 93020000, 300.0, -412.5, 426810000, 93030000,
+                                    250.0, 1.5, 30.0, 90.0, 12.0, 8.0, 480.5, 1000, 12, 3400, 9, 410.0, 1, 9, 4)
+        msg = server.recv_match(type="SM2P_ADVICE", blocking=True, timeout=3)
+        assert (msg.step, msg.flags, msg.policy_version) == (2, 9, 4)
     finally:
         client.close()
         server.close()
