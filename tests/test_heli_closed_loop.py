@@ -79,6 +79,13 @@ def test_cli_writes_one_line_per_run_and_a_summary(tmp_path):
     assert summary["runs"] == 2 and summary["outcomes"] == {"steps": 2}
     lines = out.read_text().splitlines()
     assert len(lines) == 2 and json.loads(lines[0])["steps"] == 6
+    first = json.loads(lines[0])
+    # The paper's loop by default, and every run says what it flew with.
+    assert (first["guide"], first["roadmap_seed"], first["mission_solver"], first["region"]) == ("roadmap", 0, "sweep",
+                                                                                               "mass")
+    assert first["roadmap"].startswith("cache:") and first["roadmap"] == summary["roadmap"]
+    assert first["policy_versions"] == 1 and first["victim_chosen"] == "Victim #1" and first["approach_steps"] is None
+    assert summary["victims_chosen"] == {"Victim #1": 2} and summary["approach_steps_median"] is None
     assert "outcome" in proc.stderr
     bad = subprocess.run([sys.executable, "-m", "companion.cli", "plan", "--scenario", "7"], capture_output=True,
                          text=True, timeout=120)

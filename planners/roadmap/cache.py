@@ -24,6 +24,10 @@ from scenarios.errors import UserError
 
 # Bump when the spanner or the roadmap's construction changes what a seed builds.
 ALGORITHM_VERSION = 1
+# Graphs built on demand must be a function of the seed, not of the machine's speed: the budget is
+# far beyond what a build needs to exhaust its sample stream (25-40 s on a loaded 2-core machine; a
+# 60 s budget cut seeds 1 and 2 short there, at about 360 vertices instead of 520).
+ON_DEMAND = RoadmapConfig(seconds=900.0)
 
 
 @dataclass(frozen=True)
@@ -65,7 +69,7 @@ def _expected_fingerprint(world, config: RoadmapConfig) -> dict:
 def cached_roadmap(world, seed: int = 0, config: RoadmapConfig | None = None, progress: bool | None = None,
                    warn=None) -> RoadmapChoice:
     """The roadmap of `world` for `seed`: from the cache, else built (and cached)."""
-    config = replace(config or RoadmapConfig(), seed=int(seed))
+    config = replace(config or ON_DEMAND, seed=int(seed))
     warn = warn or (lambda text: print(text, file=sys.stderr, flush=True))
     key = roadmap_key(world, config)
     path = cache_path(key)
@@ -77,6 +81,9 @@ def cached_roadmap(world, seed: int = 0, config: RoadmapConfig | None = None, pr
             warn(f"sm2p: roadmap cache entry {path} is unreadable ({exc}); rebuilding it")
     t0 = time.perf_counter()
     roadmap = _build_with_progress(world, config, progress)
+    if "time" in str(roadmap.meta.get("stop", "")):
+        warn(f"sm2p: the roadmap of seed {seed} stopped at its time budget ({config.seconds:g} s, "
+             f"{roadmap.meta.get('stop')}): another machine may build another graph for this seed")
     roadmap.save(path)
     return RoadmapChoice(roadmap, f"cache:{key}", int(seed), time.perf_counter() - t0)
 
