@@ -87,21 +87,31 @@ def _add_planning_args(p) -> None:
 
 # ----- sm2p companion ---------------------------------------------------------------------------
 def run_companion(args) -> int:
-    from companion.session import CompanionSession, SessionOptions, warm_up
-    from scenarios.world import load_world
+    from companion.session import CompanionSession, SessionOptions
+    from scenarios.scenario import load_scenario
     from sm2p_dialect.links import parse_endpoint
 
     _check_common(args)
     for url in args.connect or ():
         parse_endpoint(url, "--connect")   # a mistyped URL fails before the world is built
-    world = load_world(args.scenario, terrain=args.terrain)
-    name = args.name or f"companion-{world.scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    scenario = load_scenario(args.scenario)
+    name = args.name or f"companion-{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     options = SessionOptions(endpoints=tuple(args.connect or ("udpin:0.0.0.0:14550",)), system=args.system,
-                             copilot=_copilot_config(args, args.lockstep, world), out_dir=Path(args.out_dir), name=name,
-                             tlog=not args.no_tlog, signing_key=key_from_args(args))
-    warm_up(world, options.copilot.planning)
-    session = CompanionSession(world, options)
-    print(f"sm2p companion: {world.scenario.name}, component 191 on {', '.join(options.endpoints)}; "
+                             out_dir=Path(args.out_dir), name=name, tlog=not args.no_tlog,
+                             signing_key=key_from_args(args))
+
+    def prepare(stage):
+        """While the link heartbeats BOOT: the world, the mission guide (a roadmap may be built)."""
+        from scenarios.world import load_world
+
+        world = load_world(scenario, terrain=args.terrain)
+        stage("the mission guide")
+        return world, _copilot_config(args, args.lockstep, world)
+
+    # The link first: on the link and heartbeating (BOOT) while the world loads and the kernels compile.
+    session = CompanionSession(None, options, prepare=prepare, warm="isolated",
+                               budget_s=None if args.episodes else args.budget)
+    print(f"sm2p companion: {scenario.name}, component 191 on {', '.join(options.endpoints)}; "
           f"summary -> {session.summary_path}", file=sys.stderr, flush=True)
     summary = session.run()
     print(json.dumps({"command": "companion", "stopped_by": session.stop_reason, **_short(summary)}))
@@ -121,7 +131,7 @@ def _short(summary: dict) -> dict:
 
 # ----- sm2p fly ---------------------------------------------------------------------------------
 def run_fly(args) -> int:
-    from companion.session import CompanionSession, SessionOptions, warm_up
+    from companion.session import CompanionSession, SessionOptions
     from scenarios.map_picture import write_map
     from scenarios.world import load_world
 
@@ -146,8 +156,8 @@ def run_fly(args) -> int:
     options = SessionOptions(endpoints=("udpin:127.0.0.1:0",), copilot=copilot,
                              out_dir=out_dir, name=f"{name}-companion",
                              signing_key=load_key(key_text) if key_text else None)
-    warm_up(world, copilot.planning)
-    session = CompanionSession(world, options)
+    session = CompanionSession(world, options, warm=True)
+    session.prepare()      # the kernels compiled before the SITL starts: its lockstep would wait for them
     port = session.link.bound_port
     budget = args.budget if not args.episodes else 1.0
     timing = (["--speedup", f"{args.realtime:g}"] if realtime else

@@ -114,9 +114,18 @@ class Health:
         # step has already cleared the fault (a fault never goes unannounced).
         self.faults_reported = 0
         self.on_fault = None            # the link's hook: a heartbeat at once when a fault is reported
+        # What the companion is preparing before it can advise (None: ready). While it is set the
+        # heartbeat says BOOT (the loop is not expected to tick yet) and STATUSTEXT names it.
+        self.booting: str | None = None
 
     def tick(self) -> None:
         self.last_tick = time.monotonic()
+
+    def boot(self, stage: str | None) -> None:
+        """The preparation stage now under way (None: ready to advise, the heartbeat turns ACTIVE)."""
+        if stage is None:
+            self.tick()
+        self.booting = stage
 
     def report_fault(self, text: str | None) -> None:
         self.fault = text
@@ -144,7 +153,12 @@ class CompanionLink:
             raise
         self._wake = WakePort()
         self.router.add(self._wake)
-        self.inbox = MissionInbox(self.router.mav, self.router.send, world, config.timing, log=self._log)
+        # Without the world (the map is still loading) the mission protocol waits: the uploader's
+        # retries find the inbox once `set_world` has made it.
+        self.inbox: MissionInbox | None = None
+        self._early_ceilings: list = []
+        if world is not None:
+            self.set_world(world)
         self.health = Health()
         self.health.on_fault = self._heartbeat_now
         self._faults_announced = 0
@@ -158,6 +172,8 @@ class CompanionLink:
         self._command_tries = 0
         self._next_interval_try = 0.0
         self._next_heartbeat = 0.0
+        self._boot_said: str | None = None   # the boot stage last announced by STATUSTEXT
+        self._next_boot_text = 0.0
         self.events: list[dict] = []
         self.stats = {"heartbeats": 0, "posted": 0, "commands": 0, "errors": 0,
                       "dropped_before_latch": 0}     # posts with no system id to send them as
@@ -166,6 +182,14 @@ class CompanionLink:
         self._thread: threading.Thread | None = None
 
     # -- lifecycle ----------------------------------------------------------------------------
+    def set_world(self, world) -> None:
+        """The mission map is loaded: uploads can be validated from now on."""
+        inbox = MissionInbox(self.router.mav, self.router.send, world, self.config.timing, log=self._log)
+        early, self._early_ceilings = self._early_ceilings, []
+        for msg in early:
+            inbox.on_ceiling(msg)
+        self.inbox = inbox
+
     def start(self) -> None:
         self._thread = threading.Thread(target=self._run, name="mavlink-link", daemon=True)
         self._thread.start()
@@ -225,12 +249,14 @@ class CompanionLink:
     def _iteration(self) -> None:
         for msg in self.router.poll(0.05):
             self._handle(msg)
-        self.inbox.poll()
+        if self.inbox is not None:
+            self.inbox.poll()
         now = time.monotonic()
         if self.latched:
             if now >= self._next_heartbeat:
                 self._heartbeat()
                 self._next_heartbeat = now + self.config.heartbeat_s
+            self._announce_boot(now)
             if now >= self._next_interval_try:
                 self._request_intervals()
                 self._next_interval_try = now + self.config.command_retry_s
@@ -277,13 +303,29 @@ class CompanionLink:
         self._next_heartbeat = 0.0
         self._wake.poke()
 
+    def _announce_boot(self, now: float) -> None:
+        """STATUSTEXT: what the companion is preparing (again every 10 s), then that it is ready."""
+        stage = self.health.booting
+        if stage == self._boot_said and (stage is None or now < self._next_boot_text):
+            return
+        if stage is None:
+            text = "SM2P: ready to advise"
+        else:
+            text = f"SM2P: preparing: {stage}"
+            self._next_boot_text = now + 10.0
+        if stage is not None or self._boot_said is not None:
+            self.router.send(self.router.mav.statustext_encode(SEVERITY_NOTICE, text[:50].encode("ascii", "replace")))
+        self._boot_said = stage
+
     def _heartbeat(self) -> None:
         h = self.health
-        stalled = time.monotonic() - h.last_tick > self.config.stall_s
+        booting = h.booting is not None
+        stalled = not booting and time.monotonic() - h.last_tick > self.config.stall_s
         reported = h.faults_reported
         unannounced = reported != self._faults_announced
         self._faults_announced = reported
-        status = MAV_STATE_CRITICAL if (h.fault or unannounced or stalled) else MAV_STATE_ACTIVE
+        status = (MAV_STATE_CRITICAL if (h.fault or unannounced or stalled) else
+                  MAV_STATE_BOOT if booting else MAV_STATE_ACTIVE)
         self.router.send(self.router.mav.heartbeat_encode(MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0,
                                                           status))
         self.stats["heartbeats"] += 1
@@ -336,9 +378,12 @@ class CompanionLink:
             self._on_command(msg)
             return
         if kind == "SM2P_CLOUD_CEILING":
-            self.inbox.on_ceiling(msg)
+            if self.inbox is None:
+                self._early_ceilings = self._early_ceilings[-9:] + [msg]   # applied once the map is in
+            else:
+                self.inbox.on_ceiling(msg)
             return
-        if self.inbox.handle(msg):
+        if self.inbox is not None and self.inbox.handle(msg):
             return
         if msg.get_srcSystem() == self.autopilot[0] and kind in TELEMETRY:
             self.incoming.put(msg)

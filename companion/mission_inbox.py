@@ -20,10 +20,13 @@ from __future__ import annotations
 import math
 import threading
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-from scenarios.world import Site
 from sm2p_dialect.mission_protocol import ACCEPTED, FENCE, MISSION, RALLY, PlanReceiver, ProtocolTiming
 from sm2p_dialect.plan_items import PlanError, decode_fence, decode_rally, decode_victims, fence_zones
+
+if TYPE_CHECKING:     # scenarios.world imports the terrain stack (seconds): not before the link is up
+    from scenarios.world import Site
 
 MAV_MISSION_INVALID_PARAM5_X = 11
 
@@ -51,6 +54,8 @@ class MissionInbox:
 
     # -- validation against the map ------------------------------------------------------------
     def _site(self, name: str, lat: float, lon: float, step: int = 0) -> Site:
+        from scenarios.world import Site
+
         w = self.world
         n, e = w.frame.to_local(lat, lon)
         return Site(name, lat, lon, float(n), float(e), float(w.terrain.elevation(float(n), float(e))), step)

@@ -78,12 +78,34 @@ def relief(north: np.ndarray, east: np.ndarray, land: np.ndarray, p: ReliefParam
     return np.where(land, np.maximum(z, 1.0), p.sea_depth_m)
 
 
-def _land_mask(lat: np.ndarray, lon: np.ndarray) -> np.ndarray:
-    """GSHHG land/sea at each point; the mask takes ~8 s to load, so callers cache what they derive."""
+def _land_mask_here(lat: np.ndarray, lon: np.ndarray) -> np.ndarray:
     import roaring_landmask
 
     mask = roaring_landmask.RoaringLandmask.new()
     return np.asarray(mask.contains_many(np.ascontiguousarray(lon), np.ascontiguousarray(lat)), dtype=bool)
+
+
+def _land_mask(lat: np.ndarray, lon: np.ndarray) -> np.ndarray:
+    """GSHHG land/sea at each point; the mask takes ~8 s to load, so callers cache what they derive.
+
+    Loaded in a child process: roaring_landmask holds the GIL for those seconds (measured 10 s on a
+    loaded 2-core machine), which would silence every other thread of this one -- the companion's
+    link thread heartbeats while its world is built from a cold cache."""
+    import subprocess
+    import sys
+    import tempfile
+
+    code = ("import sys, numpy as np, roaring_landmask as r; d = sys.argv[1]; m = r.RoaringLandmask.new(); "
+            "np.save(d + '/land.npy', np.asarray(m.contains_many(np.load(d + '/lon.npy'), np.load(d + '/lat.npy')), "
+            "dtype=bool))")
+    with tempfile.TemporaryDirectory(prefix="sm2p-landmask-") as d:
+        np.save(f"{d}/lat.npy", np.ascontiguousarray(lat, dtype=np.float64))
+        np.save(f"{d}/lon.npy", np.ascontiguousarray(lon, dtype=np.float64))
+        try:
+            subprocess.run([sys.executable, "-c", code, d], check=True, capture_output=True, timeout=600)
+            return np.load(f"{d}/land.npy")
+        except (OSError, subprocess.SubprocessError):
+            return _land_mask_here(lat, lon)     # no child process here: the same answer, in this one
 
 
 def default_terrain(frame: LocalFrame, bounds: MapBounds, seed: int = 7, params: ReliefParams | None = None,

@@ -105,10 +105,37 @@ def load(xml: Path = XML_PATH) -> ModuleType:
     spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
     try:
-        spec.loader.exec_module(module)
+        exec(_code(path), module.__dict__)
     except Exception:
         # A corrupted cache entry (e.g. a disk error): rebuild it once.
         generate(xml, path)
-        spec.loader.exec_module(module)
+        exec(_code(path), module.__dict__)
     sys.modules[name] = module
     return module
+
+
+def _code(path: Path):
+    """The generated module's code object, compiled once: its 1.8 MB of source take ~0.4 s to compile,
+    and Python keeps no bytecode for it where PYTHONDONTWRITEBYTECODE is set (the companion must be on
+    the link within 2 s of its start). The compiled copy is keyed by Python's bytecode magic and the
+    source's size and mtime; a stale or unreadable one is compiled again."""
+    import marshal
+
+    stat = path.stat()
+    key = importlib.util.MAGIC_NUMBER + f"{stat.st_size}:{stat.st_mtime_ns}\n".encode()
+    compiled = path.with_suffix(".code")
+    try:
+        data = compiled.read_bytes()
+        if data.startswith(key):
+            return marshal.loads(data[len(key):])
+    except (OSError, ValueError, EOFError, TypeError):
+        pass
+    code = compile(path.read_bytes(), str(path), "exec")
+    partial = compiled.with_name(f"{compiled.name}.{os.getpid()}.tmp")
+    try:
+        partial.write_bytes(key + marshal.dumps(code))
+        os.replace(partial, compiled)
+    except OSError:
+        with contextlib.suppress(OSError):
+            partial.unlink()
+    return code

@@ -9,7 +9,7 @@ import time
 
 import sm2p_dialect
 from companion.copilot import CopilotConfig
-from companion.session import CompanionSession, SessionOptions
+from companion.session import CompanionSession, SessionOptions, warm_up
 from planners.belief import BeliefConfig
 from planners.heli.mission import MissionOptions
 from sm2p_dialect.mission_protocol import MISSION, RALLY, PlanUploader
@@ -20,10 +20,23 @@ FAST_PLANNING = MissionOptions(budget_s=None, budget_episodes=24, belief=BeliefC
                                guide_kind="straight")
 
 
+_WARMED: set = set()
+
+
+def warmed(world, planning) -> None:
+    """The planner's kernels compiled once per test run (the run has its own numba cache, cold at
+    first: minutes on a busy machine), before a test waits seconds for an advice."""
+    key = (world.scenario.name, planning.guide_kind, planning.belief.deviation_prob > 0)
+    if key not in _WARMED:
+        warm_up(world, planning)
+        _WARMED.add(key)
+
+
 @contextlib.contextmanager
 def running_companion(tmp_path, world, lockstep=True, mission_wait_s=3.0, system=None, planning=FAST_PLANNING,
                       signing_key=None):
     """A companion session on udpin:127.0.0.1:<ephemeral>; yields (session, port). Always stopped."""
+    warmed(world, planning)
     options = SessionOptions(endpoints=("udpin:127.0.0.1:0",), system=system,
                              copilot=CopilotConfig(planning=planning, lockstep=lockstep, mission_wait_s=mission_wait_s),
                              out_dir=tmp_path, name="companion", signing_key=signing_key)
