@@ -147,7 +147,7 @@ class MissionGuide(Protocol):
     `mission_action(particles)` is asked once per step for the belief (the paper: the region of the
     mean state; `region_mode="mass"`: the region holding the most particles). `table(action)` is the
     compiled view for the current mission status; `target_for(states)` is the same lookup for Python
-    callers. `leg_path` is the rest of the current leg (where mission control blocks it, scenario 2).
+    callers. `leg_path` is the rest of the current leg's waypoints (what the rollouts follow now).
     The `on_*` hooks are the events: the guide re-plans (straight lines: new legs; roadmap: the SSP's
     incremental replanning).
     """
