@@ -15,6 +15,9 @@ import sm2p_dialect
 from companion_support import FAST_PLANNING, running_companion
 from test_sitl_support import running_sitl, world
 
+# Every test here flies the SITL or runs `sm2p` processes: 13-100 s each, measured.
+pytestmark = pytest.mark.slow
+
 
 def test_lockstep_flight_every_step_advised(tmp_path):
     w = world("1")

@@ -21,6 +21,7 @@ def world1():
     return load_world("1")
 
 
+@pytest.mark.slow
 def test_scenario_1_reaches_the_victim_and_the_hospital(world1):
     run = MissionRun(world1, MissionOptions(**FAST, trace=True), seed=0, run=0)
     result = run.fly()
@@ -69,6 +70,7 @@ def test_blocking_zone_placement_is_mission_controls_rule():
     assert place_blocking_zone(fast, 600.0, "z", -1e3, 1e4, dt_s=5.0).centre == pytest.approx((-2200.0, 0.0))
 
 
+@pytest.mark.slow
 def test_cli_writes_one_line_per_run_and_a_summary(tmp_path):
     out = tmp_path / "runs.jsonl"
     cmd = [sys.executable, "-m", "companion.cli", "plan", "--scenario", "1", "--runs", "2", "--episodes", "8",
@@ -95,6 +97,7 @@ def test_cli_writes_one_line_per_run_and_a_summary(tmp_path):
     assert bad.returncode == 2 and "--budget" in bad.stderr
 
 
+@pytest.mark.slow
 def test_controller_flies_scenario_1_on_the_real_terrain(real_terrain_path):
     world = load_world("1", terrain=str(real_terrain_path))
     options = MissionOptions(controller_only=True, belief=BeliefConfig(num_particles=1000))
@@ -102,6 +105,7 @@ def test_controller_flies_scenario_1_on_the_real_terrain(real_terrain_path):
     assert all(r.success for r in results), [(r.outcome, r.steps) for r in results]
 
 
+@pytest.mark.slow
 def test_cli_jobs_fly_the_same_runs_in_worker_processes(tmp_path):
     """--jobs 2: the runs go to worker processes; a run depends only on (seed, run), so the
     (deterministic) controller-only runs match the serial ones line for line."""

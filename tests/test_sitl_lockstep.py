@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import time
 
+import pytest
+
 from scenarios.helicopter import Action
 from sim_bridge.pilot import PilotConfig
 from test_sitl_support import Client, running_sitl
@@ -53,6 +55,7 @@ def test_each_step_waits_for_its_advice(tmp_path):
     assert [k for k, *_ in positions] == list(range(len(positions)))
 
 
+@pytest.mark.slow
 def test_same_seed_same_advice_same_flight(tmp_path):
     flights = []
     for i, seed in enumerate((42, 42, 43)):

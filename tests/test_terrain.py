@@ -129,6 +129,7 @@ def embedded():
     return default_terrain(FRAME, CAP_CORSE, seed=7)
 
 
+@pytest.mark.slow
 def test_embedded_terrain_is_deterministic(embedded):
     again = default_terrain(FRAME, CAP_CORSE, seed=7, use_cache=False)
     assert np.array_equal(embedded.raster.z, again.raster.z)
@@ -160,6 +161,7 @@ def test_embedded_coastline_is_real(embedded):
     assert embedded.source.startswith("embedded default")
 
 
+@pytest.mark.slow
 def test_relief_params_change_the_terrain():
     low = default_terrain(FRAME, CAP_CORSE, seed=7, params=ReliefParams(crest_m=700.0, crest_swing_m=50.0),
                           use_cache=False)
