@@ -47,6 +47,10 @@ class ReplayLink:
     def post(self, msg) -> None:
         self.sent.append(msg)
 
+    def statistics(self) -> dict:
+        """CompanionLink.statistics for the summary: nothing is transmitted in a replay."""
+        return {"posted": len(self.sent), "replay": True}
+
     def statustext(self, severity: int, text: str) -> None:
         self.texts.append((severity, text[:50]))
 

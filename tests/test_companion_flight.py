@@ -144,9 +144,10 @@ def test_replaying_the_flights_tlog_gives_the_same_advice(tmp_path):
     assert proc.returncode == 3, proc.stderr
     for tlog in ("f-companion.tlog", "f.tlog"):
         out = tmp_path / f"{tlog}.jsonl"
+        # The recorded run's seed: `fly` without --seed plans with the scenario's (1), as its SITL flies.
         rep = subprocess.run([sys.executable, "-m", "companion.cli", "replay", str(tmp_path / tlog), "--episodes",
-                              "24", "--particles", "300", "--out", str(out)], capture_output=True, text=True,
-                             timeout=300)
+                              "24", "--particles", "300", "--seed", "1", "--out", str(out)], capture_output=True,
+                             text=True, timeout=300)
         assert rep.returncode == 0, rep.stderr
         line = json.loads(rep.stdout.strip().splitlines()[-1])
         assert line["advice"] == 10 and line["recorded_advice"] == 10
