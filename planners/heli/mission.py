@@ -306,7 +306,11 @@ class MissionRun:
             planning_s_per_step=planning_s / max(updates, 1), episodes_per_step=episodes / max(updates, 1),
             model_steps_per_s=model_steps / planning_s if planning_s > 0 else 0.0,
             belief_update_ms=upd_ms / max(updates, 1), root_move_ms=move_ms / max(updates, 1),
-            events=list(self.events), **self._report_fields(approach))
+            events=list(self.events) + self._guide_events(), **self._report_fields(approach))
+
+    def _guide_events(self) -> list[str]:
+        reads = getattr(self.guide, "route_reads", None)
+        return [f"route read from the policy: {reads}"] if reads else []
 
     def _report_fields(self, approach: ApproachClock) -> dict:
         o, g = self.options, self.guide

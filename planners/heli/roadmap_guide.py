@@ -80,6 +80,7 @@ class RoadmapGuide:
         self.removed_edges: list[tuple[int, int]] = []
         self.unflyable_reports: list[tuple[int, int]] = []
         self._route: Route | None = None
+        self.route_reads: dict[str, int] = {}   # why the route was read from the policy, counted
         # The mission planner beside the decision loop (SPEC 9): events go to it, it publishes
         # versioned policies; a step keeps the snapshot it started with. synchronous=True replans in
         # the caller's thread (reproducible runs: a fixed number of episodes a step).
@@ -194,12 +195,25 @@ class RoadmapGuide:
         self._take_newest()
         state = self.mission_state(particles)
         objective = self.objective(state)
-        r = self._route
-        stale = (r is None or r.version != self.policy_version or r.status_key != self._status_key()
-                 or r.objective.victim != objective.victim or self._off_route(r, particles))
-        if stale:
+        reason = self._stale_reason(self._route, objective, particles)
+        if reason is not None:
+            self.route_reads[reason] = self.route_reads.get(reason, 0) + 1
             self._route = self._build_route(particles, objective)
         return self._route
+
+    def _stale_reason(self, r: Route | None, objective: RouteObjective, particles: np.ndarray) -> str | None:
+        """Why the current route must be read again from the policy (None: it stands)."""
+        if r is None:
+            return "first" if not self.route_reads else "status"
+        if r.version != self.policy_version:
+            return "policy"
+        if r.status_key != self._status_key():
+            return "status"
+        if r.objective.victim != objective.victim:
+            return "objective"
+        if self._off_route(r, particles):
+            return "off_corridor"
+        return None
 
     def _off_route(self, route: Route, particles: np.ndarray) -> bool:
         from shapely.geometry import LineString, Point
