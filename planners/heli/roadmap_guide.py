@@ -22,6 +22,7 @@ from the current region changes, or when the belief has left the corridor (`off_
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -55,7 +56,7 @@ class Route:
 class RoadmapGuide:
     def __init__(self, world, roadmap, status, *, pomdp: HeliPOMDPConfig | None = None,
                  steering: SteeringParams | None = None, region_mode: str = "mass", solver: str = "sweep",
-                 budget_s: float = 10.0, legs: StraightLineConfig | None = None,
+                 budget_s: float | None = None, legs: StraightLineConfig | None = None,
                  off_route_m: float = 1500.0, label: str | None = None, synchronous: bool = True) -> None:
         from planners.roadmap.mission import mission_graph, mission_spec
         from planners.roadmap.regions import VoronoiRegions
@@ -69,6 +70,11 @@ class RoadmapGuide:
         self.pomdp = pomdp or HeliPOMDPConfig()
         self.steering = steering or SteeringParams()
         self.legs = replace(legs or StraightLineConfig(), region_mode=region_mode)
+        # The exact sweep needs no budget (0.05-0.2 s, measured), and a budget can cut it short when
+        # its first call also compiles its kernel on a loaded machine: an incomplete policy gives up.
+        # SSiPP gets 60 s a replan unless told otherwise.
+        if budget_s is None:
+            budget_s = math.inf if solver == "sweep" else 60.0
         self.region_mode, self.budget_s, self.off_route_m = region_mode, budget_s, off_route_m
         self.regions = VoronoiRegions(roadmap.positions)
         self.positions = np.asarray(roadmap.positions, dtype=np.float64)
