@@ -100,7 +100,7 @@ def test_cli_writes_one_line_per_run_and_a_summary(tmp_path):
 @pytest.mark.slow
 def test_controller_flies_scenario_1_on_the_real_terrain(real_terrain_path):
     world = load_world("1", terrain=str(real_terrain_path))
-    options = MissionOptions(controller_only=True, belief=BeliefConfig(num_particles=1000))
+    options = MissionOptions(controller_only=True, belief=BeliefConfig(num_particles=1000), guide_kind="straight")
     results = [MissionRun(world, options, seed=0, run=k).fly() for k in range(3)]
     assert all(r.success for r in results), [(r.outcome, r.steps) for r in results]
 
