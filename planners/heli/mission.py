@@ -148,7 +148,7 @@ class MissionRun:
         self.victim_chosen: int | None = None
 
     # ----- mission logic ------------------------------------------------------------------------
-    def _events(self, t: int, action) -> tuple[list[NoFlyZone], bool]:
+    def _events(self, t: int) -> tuple[list[NoFlyZone], bool]:
         """Play the scenario's events of step t; returns (new zones, mission changed)."""
         s, w = self.world.scenario, self.world
         zones: list[NoFlyZone] = []
@@ -246,7 +246,7 @@ class MissionRun:
         last_announcement = max([v.announced_step for v in self.world.victims], default=0)
         try:
             for t in range(self.max_steps):
-                zones, changed = self._events(t, mission_action) if t > 0 else ([], False)
+                zones, changed = self._events(t) if t > 0 else ([], False)
                 decision = agent.decide(changed, zones)
                 mission_action, planner, env_action = decision.mission_action, decision.planner, decision.action
                 if t == last_announcement:
