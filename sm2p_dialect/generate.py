@@ -114,6 +114,23 @@ def load(xml: Path = XML_PATH) -> ModuleType:
     return module
 
 
+def _read_compiled(compiled: Path, key: bytes):
+    """The code object stored under `key`, or None when the copy is missing, stale or unreadable
+    (then the caller compiles the source again)."""
+    import marshal
+
+    try:
+        data = compiled.read_bytes()
+    except OSError:
+        return None
+    if not data.startswith(key):
+        return None
+    try:
+        return marshal.loads(data[len(key):])
+    except (ValueError, EOFError, TypeError):
+        return None
+
+
 def _code(path: Path):
     """The generated module's code object, compiled once: its 1.8 MB of source take ~0.4 s to compile,
     and Python keeps no bytecode for it where PYTHONDONTWRITEBYTECODE is set (the companion must be on
@@ -124,12 +141,9 @@ def _code(path: Path):
     stat = path.stat()
     key = importlib.util.MAGIC_NUMBER + f"{stat.st_size}:{stat.st_mtime_ns}\n".encode()
     compiled = path.with_suffix(".code")
-    try:
-        data = compiled.read_bytes()
-        if data.startswith(key):
-            return marshal.loads(data[len(key):])
-    except (OSError, ValueError, EOFError, TypeError):
-        pass
+    cached = _read_compiled(compiled, key)
+    if cached is not None:
+        return cached
     code = compile(path.read_bytes(), str(path), "exec")
     partial = compiled.with_name(f"{compiled.name}.{os.getpid()}.tmp")
     try:

@@ -170,3 +170,27 @@ def test_fast_packer_refuses_array_messages():
     mod = sm2p_dialect.mavlink()
     with pytest.raises(ValueError):
         FastPacker(mod, mod.MAVLink_home_position_message, 1, 1)
+
+
+def test_a_corrupt_or_stale_compiled_dialect_is_compiled_again(tmp_path):
+    """The generated module's compiled copy is only a shortcut: garbage, a wrong key or a missing file
+    all give the code of the source itself."""
+    src = tmp_path / "m.py"
+    src.write_text("VALUE = 41 + 1\n")
+    compiled = src.with_suffix(".code")
+
+    def value(code) -> int:
+        ns: dict = {}
+        exec(code, ns)
+        return ns["VALUE"]
+
+    assert value(generate._code(src)) == 42 and compiled.exists()    # compiled and stored
+    assert generate._read_compiled(compiled, b"another key\n") is None
+    stat = src.stat()
+    key = generate.importlib.util.MAGIC_NUMBER + f"{stat.st_size}:{stat.st_mtime_ns}\n".encode()
+    compiled.write_bytes(key + b"\x00garbage")
+    assert generate._read_compiled(compiled, key) is None
+    assert value(generate._code(src)) == 42                           # recompiled from the source
+    assert generate._read_compiled(compiled, key) is not None
+    compiled.unlink()
+    assert generate._read_compiled(compiled, key) is None

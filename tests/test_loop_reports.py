@@ -65,3 +65,11 @@ def test_mission_control_records_an_edge_removal_it_cannot_play(world):
     mc._play_until(2)
     rec = [r for r in mc.log if r["event"] == "event_not_played"]
     assert len(rec) == 1 and rec[0]["kind"] == "remove_mission_edge" and rec[0]["at_step"] == 2
+
+
+def test_the_cli_offers_exactly_the_solvers_the_mission_planner_has():
+    """guide_args keeps its own copy so that `--help` does not import the compiled solvers."""
+    from planners.heli.guide_args import MISSION_SOLVERS as offered
+    from planners.ssp.replan import MISSION_SOLVERS
+
+    assert offered == MISSION_SOLVERS

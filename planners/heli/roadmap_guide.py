@@ -31,7 +31,6 @@ from planners.heli.config import HeliPOMDPConfig, SteeringParams
 from planners.heli.corridor import pull_taut
 from planners.heli.guide import GuideTable, MissionAction
 from planners.heli.straight_line import (Leg, StraightLineConfig, StraightLineGuide, detour_leg, pickup_leg)
-from planners.roadmap.cache import load_roadmap_file
 from scenarios.helicopter import CEILING, FUEL
 
 
@@ -315,8 +314,3 @@ def _without_repeats(vertices) -> list[int]:
         if not out or out[-1] != int(v):
             out.append(int(v))
     return out
-
-
-def load_roadmap(world, path, flag: str = "--roadmap"):
-    """A saved roadmap checked against this world (see planners.roadmap.cache.load_roadmap_file)."""
-    return load_roadmap_file(world, path, flag)
