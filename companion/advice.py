@@ -47,6 +47,7 @@ class Advice:
     std: np.ndarray | None = None
     particles: int = 0
     policy_version: int = 0            # the mission policy version the step used (0: none)
+    fuel_need: float = math.nan        # kg the mission planner expects the rest of the mission to burn
 
 
 def mission_enum(kind: str) -> int:
@@ -78,7 +79,7 @@ def encode_advice(mav, frame, advice: Advice):
         advice.target_id, t_lat, t_lon, t_alt, float(advice.expected_value), *summary, float(advice.ess), particles,
         advice.region if 0 <= advice.region < UINT16_MAX else UINT16_MAX, min(advice.episodes, 0xFFFFFFFF),
         min(advice.tree_depth, UINT16_MAX), float(advice.planning_ms), min(advice.replans, UINT16_MAX), advice.flags,
-        min(max(int(advice.policy_version), 0), UINT16_MAX))
+        min(max(int(advice.policy_version), 0), UINT16_MAX), float(advice.fuel_need))
 
 
 def advice_text(advice: Advice, position: tuple | None) -> str:

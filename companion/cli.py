@@ -18,6 +18,7 @@ COMMAND_MODULES = (
     "planners.commands",
     "sim_bridge.commands",
     "companion.commands",
+    "companion.report.commands",
 )
 
 EXIT_OK = 0

@@ -207,10 +207,22 @@ def run_fly(args) -> int:
             "signed": bool(key_text), "sitl_mavlink": outcome.get("mavlink"),
             "companion": _short(summary), "outcome_file": str(outcome_path),
             "tlogs": [str(out_dir / f"{name}.tlog"), str(session.tlog_path)]}
+    line["report"] = _fly_report(out_dir / f"{name}.tlog", out_dir, args, world)
     print(json.dumps(line))
     if session.stop_reason:
         return {"SIGINT": 130, "SIGTERM": 143}[session.stop_reason]
     return code if code in (0, 3, 130, 143) else 1
+
+
+def _fly_report(tlog: Path, out_dir: Path, args, world) -> str | None:
+    """The flight pictures and RUN-report.html from the SITL's tlog (no pictures with --no-map)."""
+    from companion.report import make_report
+
+    if not tlog.is_file():
+        return None
+    report = make_report(tlog, out_dir, scenario=args.scenario, terrain=args.terrain, world=world,
+                         pictures=not args.no_map)
+    return str(report.files["html"])
 
 
 def run_bench(args) -> int:
@@ -267,7 +279,9 @@ def register(subparsers, bench) -> None:
     p.add_argument("--signing", action="store_true",
                    help="MAVLink 2 signing on both sides with a fresh random key (unsigned mission, fence, command "
                         "and advice traffic refused)")
-    p.add_argument("--no-map", action="store_true", help="do not draw the map picture")
+    p.add_argument("--no-map", action="store_true",
+                   help="no pictures: neither the map nor the flight and timeline figures (the report page keeps "
+                        "its tables)")
     p.add_argument("--quiet", action="store_true", help="no SITL progress lines on stderr")
     _add_planning_args(p)
     p.set_defaults(func=run_fly)

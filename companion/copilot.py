@@ -520,7 +520,9 @@ class Copilot:
                 depth: int = 0, planning_ms: float = 0.0, flags: int = 0) -> Advice:
         """The step's advice with the belief it was decided on (call before the action starts)."""
         victim = mission.victim if mission.kind == "pickup" else None
-        label = (self.world.victims[victim].name if victim is not None else
+        # A move toward a victim's zone names the victim too (as the ground station shows it).
+        heading_for = mission.victim if mission.kind in ("pickup", "move") else None
+        label = (self.world.victims[heading_for].name if heading_for is not None else
                  self.world.hospital.name if mission.kind == "deliver" else "")
         if victim is not None:
             v = self.world.victims[victim]
@@ -537,7 +539,23 @@ class Copilot:
                       tree_depth=depth, planning_ms=planning_ms, replans=self.stats.replans, flags=flags,
                       ess=float(info.ess_before) if info is not None else math.nan, mean=mean, std=std,
                       particles=int(self.belief.particles.shape[0]),
-                      policy_version=int(mission.detail.get("policy_version", 0)))
+                      policy_version=int(mission.detail.get("policy_version", 0)),
+                      fuel_need=self._fuel_need(mission, mean))
+
+    def _fuel_need(self, mission, mean) -> float:
+        """kg the mission planner expects the rest of the mission to burn: the SSP's expected remaining
+        time (its policy value, seconds) with the roadmap guide; the guide's steps to go of the current
+        objective with the straight-line one; times the burn rate."""
+        v = self.world.model.vehicle
+        cost_s = mission.detail.get("expected_cost_s")
+        if cost_s is not None and math.isfinite(float(cost_s)):
+            return float(cost_s) / v.dt_s * v.fuel_per_step_kg
+        if self.agent is None or mission.kind not in ("move", "deliver", "pickup"):
+            return math.nan
+        table = self.agent.guide.table(mission)
+        cruise = min(self.options.steering.cruise_speed_mps, v.v_max)
+        steps = float(table.steps_to_go(np.asarray(mean, dtype=np.float64)[None, :], cruise, v.climb_rate, v.dt_s)[0])
+        return steps * v.fuel_per_step_kg
 
     def _fallback(self, obs: Observation) -> Advice:
         """The steering controller of the last good guide on the belief mean, or HOLD without one."""

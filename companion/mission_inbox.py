@@ -2,8 +2,10 @@
 
 The companion is a mission-protocol component of its own (component 191): it keeps three plans,
 each replaced only by a complete upload that validates (a failed upload leaves the old one):
-- the mission plan: its MAV_CMD_NAV_LAND items are the victims, in upload order; a new victim is
-  announced by uploading the list again with it appended;
+- the mission plan: its MAV_CMD_NAV_LAND items are the victims, named as a ground station shows
+  them: "item N" (N the item's seq), "Victim #K (item N)" when the item carries the victim's number K
+  in param3 (plan_items.victim_label); a new victim is announced by uploading the list again with it
+  appended;
 - the rally plan: its first rally point is the hospital (the goal area is the sphere of the
   scenario's goal radius around it);
 - the fence plan: its exclusion circles and polygons are the no-fly zones (all altitudes).
@@ -23,7 +25,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from sm2p_dialect.mission_protocol import ACCEPTED, FENCE, MISSION, RALLY, PlanReceiver, ProtocolTiming
-from sm2p_dialect.plan_items import PlanError, decode_fence, decode_rally, decode_victims, fence_zones
+from sm2p_dialect.plan_items import PlanError, decode_fence, decode_rally, decode_victims, fence_zones, victim_label
 
 if TYPE_CHECKING:     # scenarios.world imports the terrain stack (seconds): not before the link is up
     from scenarios.world import Site
@@ -88,7 +90,9 @@ class MissionInbox:
         version = self.receiver.versions[mission_type]
         if mission_type == MISSION:
             decoded = decode_victims(items)
-            victims = tuple(self._site(f"Victim #{k + 1}", v.lat, v.lon) for k, v in enumerate(decoded))
+            # Named as the ground station shows the plan: the item's number, and the victim's own
+            # number when the item carries it (plan_items.victim_label).
+            victims = tuple(self._site(victim_label(v), v.lat, v.lon) for v in decoded)
             self._post(MissionUpdate("victims", victims=victims, victim_seqs=tuple(v.seq for v in decoded),
                                      version=version))
         elif mission_type == RALLY:

@@ -36,7 +36,7 @@ from pathlib import Path
 
 from scenarios.zone_placement import BlockingLead, blocking_circle_centre
 from sm2p_dialect.mission_protocol import FENCE, MISSION, RALLY, TYPE_NAMES, PlanUploader, ProtocolTiming
-from sm2p_dialect.plan_items import FenceShape, fence_items, rally_items, victim_items, write_qgc_wpl
+from sm2p_dialect.plan_items import FenceShape, fence_items, rally_items, victim_items, victim_number, write_qgc_wpl
 from sm2p_dialect.signing import check_incoming, protected_ids, sign_outgoing
 
 MAV_TYPE_GCS = 6
@@ -152,7 +152,9 @@ class MissionControl:
 
     # -- plans ---------------------------------------------------------------------------------
     def _mission(self):
-        return victim_items([(v.lat, v.lon, v.elevation) for v in self.announced])
+        # Each victim's own number rides in its item (param3): the companion names it as we do.
+        numbers = {v.name: victim_number(v.name, i) for i, v in enumerate(self.world.victims)}
+        return victim_items([(v.lat, v.lon, v.elevation, numbers.get(v.name)) for v in self.announced])
 
     def _rally(self):
         h = self.world.hospital

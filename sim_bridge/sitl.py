@@ -19,7 +19,7 @@ import math
 import time
 from dataclasses import dataclass, field
 
-from scenarios.helicopter import Action
+from scenarios.helicopter import ALT, SPEED, YAW, Action
 from sim_bridge.aircraft import Aircraft, Outcome
 from sim_bridge.pilot import PilotDecision, PilotModel
 from sim_bridge.telemetry import (ATTITUDE, AUTOPILOT_VERSION, GLOBAL_POSITION_INT, MAV_STATE_EMERGENCY,
@@ -238,6 +238,7 @@ class Sitl:
         t1 = t0 + self.dt_us
         self.snap = snapshot(self.ac, self.encoder.home_alt_m)
         self._emit_due(t0, inclusive=True)
+        self._send_truth()
         self.pump(0.0)
         timed_out = False
         if self.cfg.lockstep:
@@ -275,6 +276,20 @@ class Sitl:
             if nxt >= t1:
                 return
             self._emit_due(nxt, inclusive=True)
+
+    def _send_truth(self) -> None:
+        """Simulation only: SIM_STATE (common.xml, as ArduPilot's SITL sends it) with the true state at
+        the start of the step, right after the step's first samples (their time_boot_ms dates it). A
+        companion must not use it (it does not); `sm2p report` draws the true track from it."""
+        s = self.ac.state
+        lat, lon = self.world.frame.to_geodetic(float(s[0]), float(s[1]))
+        lat, lon = float(lat), float(lon)
+        yaw, speed = float(s[YAW]), float(s[SPEED])
+        half = 0.5 * yaw
+        self.router.send(self.mav.sim_state_encode(
+            math.cos(half), 0.0, 0.0, math.sin(half), 0.0, 0.0, yaw, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+            lat, lon, float(s[ALT]), 0.0, 0.0, speed * math.cos(yaw), speed * math.sin(yaw), 0.0,
+            int(round(lat * 1e7)), int(round(lon * 1e7))))
 
     def _wait_lockstep(self, k: int) -> bool:
         """Wait for the advice of step k (and the event's fence); True when the timeout expired."""
@@ -350,6 +365,8 @@ class Sitl:
         self.snap = snapshot(self.ac, self.encoder.home_alt_m) if o.outcome != "interrupted" else self.snap
         if self.snap is not None:
             self.router.send(self.encoder.heartbeat(self.ac.on_ground))
+        if o.outcome != "interrupted":
+            self._send_truth()      # where the flight ended (the crash, the goal area)
         severity = SEVERITY_INFO if o.outcome == "success" else SEVERITY_CRITICAL
         self.statustext(severity, f"SM2P outcome {o.outcome}: {o.cause} at step {o.step}")
         # Let the last packets and any final ACK reach the peers before the ports close.

@@ -19,6 +19,7 @@ The contract between mission control (or any ground station) and the companion /
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,6 +52,20 @@ class Victim:
     lat: float
     lon: float
     ground_alt_m: float
+    number: int | None = None     # the victim's own number ("Victim #N") when the item carries one (param3)
+
+
+def victim_label(v: Victim) -> str:
+    """How the companion names a victim: as a ground station shows the mission plan -- the item's
+    number (its seq, as MAVProxy's `wp list` numbers items) -- with the victim's own number when the
+    upload carries one: "Victim #2 (item 0)", else "item 0"."""
+    return f"Victim #{v.number} (item {v.seq})" if v.number is not None else f"item {v.seq}"
+
+
+def victim_number(name: str, index: int) -> int:
+    """The number a victim's name carries ("Victim #3" -> 3), else its 1-based place in the list."""
+    m = re.search(r"#\s*(\d+)\s*$", name or "")
+    return int(m.group(1)) if m else index + 1
 
 
 @dataclass(frozen=True)
@@ -66,9 +81,16 @@ class FenceShape:
 # -- encoding ---------------------------------------------------------------------------------------
 
 def victim_items(victims) -> tuple[PlanItem, ...]:
-    """victims: iterable of (lat, lon, ground_alt_m)."""
-    return renumber([PlanItem(0, MAV_FRAME_GLOBAL, MAV_CMD_NAV_LAND, 0.0, 0.0, 0.0, math.nan, degE7(lat), degE7(lon),
-                              float(alt)) for lat, lon, alt in victims], MISSION)
+    """victims: iterable of (lat, lon, ground_alt_m) or (lat, lon, ground_alt_m, number): the victim's
+    number goes in param3 of its NAV_LAND item (a parameter common.xml leaves empty for NAV_LAND, which
+    ground stations show and autopilots ignore), so that the companion names it as mission control does."""
+    items = []
+    for v in victims:
+        lat, lon, alt = v[:3]
+        number = float(v[3]) if len(v) > 3 and v[3] is not None else 0.0
+        items.append(PlanItem(0, MAV_FRAME_GLOBAL, MAV_CMD_NAV_LAND, 0.0, 0.0, number, math.nan, degE7(lat),
+                              degE7(lon), float(alt)))
+    return renumber(items, MISSION)
 
 
 def rally_items(points) -> tuple[PlanItem, ...]:
@@ -157,8 +179,15 @@ def fence_zones(shapes, frame) -> list:
 
 def decode_victims(items) -> list[Victim]:
     """The NAV_LAND items of a mission plan in global frames (others, e.g. a home waypoint, skipped)."""
-    return [Victim(it.seq, it.lat, it.lon, it.z) for it in items
+    return [Victim(it.seq, it.lat, it.lon, it.z, _carried_number(it.param3)) for it in items
             if it.command == MAV_CMD_NAV_LAND and it.frame in GLOBAL_FRAMES]
+
+
+def _carried_number(p3: float) -> int | None:
+    """A victim number in NAV_LAND's param3: a positive whole number below 65536 (anything else: none)."""
+    if math.isfinite(p3) and p3 >= 1.0 and p3 == int(p3) and p3 < 65536:
+        return int(p3)
+    return None
 
 
 def decode_rally(items) -> list[tuple[float, float, float]]:

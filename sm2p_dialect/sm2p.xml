@@ -132,6 +132,7 @@
       <field type="uint16_t" name="flags" enum="SM2P_ADVICE_FLAGS" display="bitmask">Advice flags.</field>
       <extensions/>
       <field type="uint16_t" name="policy_version">Version of the mission planner's policy this step's advice used (1: the initial plan, +1 per replan the mission planner published; 0: no mission policy, e.g. the straight-line guide). A MAVLink 2 extension: older decoders ignore it.</field>
+      <field type="float" name="fuel_need" units="kg">Fuel the mission planner expects the rest of the mission to burn from the belief mean: the roadmap SSP's expected remaining mission time (its policy value) times the burn rate; with the straight-line guide the steps to go of the current objective (to the landing zone, or to the hospital) times the burn rate. NaN: unknown. A MAVLink 2 extension.</field>
     </message>
     <message id="27701" name="SM2P_CLOUD_CEILING">
       <description>Cloud-ceiling (cloud base) report from mission control (ground station, system 255, component 190), broadcast: at start, whenever the weather changes and repeated every 12 steps (one minute of simulated time). Flying above the ceiling costs the paper's -10 per step.</description>

@@ -13,7 +13,7 @@ from companion.session import CompanionSession, SessionOptions, warm_up
 from planners.belief import BeliefConfig
 from planners.heli.mission import MissionOptions
 from sm2p_dialect.mission_protocol import MISSION, RALLY, PlanUploader
-from sm2p_dialect.plan_items import rally_items, victim_items
+from sm2p_dialect.plan_items import rally_items, victim_items, victim_number
 
 # The straight-line guide: these tests are about the companion at message level, not the mission guide.
 FAST_PLANNING = MissionOptions(budget_s=None, budget_episodes=24, belief=BeliefConfig(num_particles=300),
@@ -114,8 +114,9 @@ class FakeAutopilot:
 
     def upload_mission(self, victims=None) -> None:
         w = self.world
-        victims = victims if victims is not None else [(v.lat, v.lon, v.elevation) for v in w.victims
-                                                       if v.announced_step == 0]
+        # As mission control uploads them: each victim's own number in its item (plan_items.victim_items).
+        victims = victims if victims is not None else [(v.lat, v.lon, v.elevation, victim_number(v.name, i))
+                                                       for i, v in enumerate(w.victims) if v.announced_step == 0]
         assert self.upload(MISSION, victim_items(victims)).result == 0
         h = w.hospital
         assert self.upload(RALLY, rally_items([(h.lat, h.lon, h.elevation)])).result == 0

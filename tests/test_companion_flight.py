@@ -31,7 +31,7 @@ def test_lockstep_flight_every_step_advised(tmp_path):
     assert sitl.pilot.stats["with_advice"] == 14 and sitl.pilot.stats["without_advice"] == 0
     s = session.copilot.summary()
     assert s["advice_sent"] >= 14 and s["faults"] == 0 and s["gaps"] == 0
-    assert s["victims"] == ["Victim #1"] and s["autopilot"] == [1, 1]
+    assert s["victims"] == ["Victim #1 (item 0)"] and s["autopilot"] == [1, 1]
     assert s["interval_results"]["33"] == 0
 
 
@@ -213,7 +213,7 @@ def test_the_companion_flies_through_mavproxy(tmp_path):
         finally:
             stop_process(proc)
     s = session.copilot.summary()
-    assert s["victims"] == ["Victim #1"] and s["interval_results"]["33"] == 0
+    assert s["victims"] == ["Victim #1 (item 0)"] and s["interval_results"]["33"] == 0
     # Step 0 may have been emitted before MAVProxy was up; every later step had the companion's advice.
     assert run.sitl.pilot.stats["with_advice"] >= 7, (run.sitl.pilot.stats, s)
 

@@ -65,7 +65,7 @@ def test_advice_every_step_after_the_mission_upload(tmp_path, w1):
         assert math.isfinite(a.expected_value) and a.position_std > 0
     assert any(t.startswith("k0 ") for t in texts)
     summary = json.loads((tmp_path / "companion.json").read_text())
-    assert summary["victims"] == ["Victim #1"] and summary["advice_sent"] == 3
+    assert summary["victims"] == ["Victim #1 (item 0)"] and summary["advice_sent"] == 3
 
 
 def test_a_victim_at_sea_is_refused_and_the_old_plan_kept(tmp_path, w1):
@@ -317,9 +317,9 @@ def test_a_pick_up_then_the_take_off(tmp_path, w1):
     assert climb.suggested_action == int(Action.CLIMB) and climb.flags & 8          # goal conditions met
     assert again.suggested_action == int(Action.CLIMB)
     assert after.suggested_action != int(Action.LAND) and not after.flags & 2
-    assert session.copilot.stats.pickups == [{"step": 0, "victim": "Victim #1"}]
+    assert session.copilot.stats.pickups == [{"step": 0, "victim": "Victim #1 (item 0)"}]
     texts = [m.text for m in ap.received if m.get_type() == "STATUSTEXT"]
-    assert any("Pick-up: Victim #1 on board" in t for t in texts)
+    assert any("Pick-up: Victim #1 (item 0) on board" in t for t in texts)
 
 
 def test_a_gap_after_the_take_off_advice_climbs_over_every_missed_step(tmp_path, w1, monkeypatch):
