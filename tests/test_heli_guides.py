@@ -146,3 +146,24 @@ def test_cost_to_go_counts_the_descent_into_the_goal_area(world):
     assert s_high == pytest.approx(600.0 / (v.climb_rate * v.dt_s))
     unlimited = GuideTable(table.sites, table.targets, table.landing, table.ctg_steps)
     assert unlimited.steps_to_go(high, guide.steering.cruise_speed_mps, v.climb_rate, v.dt_s)[0] < 3.0
+
+
+def test_cost_to_go_counts_the_turn_back_toward_the_route(world):
+    """A state flying away from its route needs to turn round first: the value-to-go counts the turn
+    beyond the first 20-degree step (hand computation: heading straight away from the target is
+    180 degrees, 9 steps of 20, 8 beyond the first), and nothing for a state flying toward it."""
+    h = world.hospital
+    start = np.array([h.north - 6000.0, h.east, 400.0])
+    guide = StraightLineGuide.plan(world, start, [], room=0)
+    table = guide.table(guide.mission_action(np.array([[*start, 0.0, 60.0, 80.0, 800.0]])))
+    v = world.model.vehicle
+    turn = np.radians(v.turn_rate_deg) * v.dt_s
+    cruise = guide.steering.cruise_speed_mps
+    toward = np.array([[h.north - 5000.0, h.east, 400.0, 0.0, 60.0, 80.0, 800.0]])   # heading north, on the leg
+    away = toward.copy()
+    away[0, 3] = np.pi
+    s_toward = table.steps_to_go(toward, cruise, v.climb_rate, v.dt_s, turn)[0]
+    s_away = table.steps_to_go(away, cruise, v.climb_rate, v.dt_s, turn)[0]
+    s_blind = table.steps_to_go(away, cruise, v.climb_rate, v.dt_s)[0]   # no turn rate: the old estimate
+    assert s_toward == pytest.approx(s_blind)
+    assert s_away - s_toward == pytest.approx(8.0, abs=1e-6)

@@ -134,11 +134,17 @@ def test_kernels_computing_with_infinities_match_plain_numpy(world1):
     problem = HeliPOMDP(world1, guide.table(guide.mission_action(s0[None, :])), rollout_seed=0)
     Q, G = problem._Q.copy(), problem._G
     Q[K.Q_FINAL_TOP] = np.inf
-    sites, _, _, ctg = G
-    for n, e, h in pts[:50]:
+    sites, targets, _, ctg = G
+    yaws = np.linspace(-3.1, 3.1, 50)
+    turn = Q[K.Q_TURN_STEP]
+    assert turn == pytest.approx(np.radians(world1.model.vehicle.turn_rate_deg) * world1.model.vehicle.dt_s)
+    for (n, e, h), yaw in zip(pts[:50], yaws):
         i = int(np.argmin(np.hypot(sites[:, 0] - n, sites[:, 1] - e)))
         steps = ctg[i] + max(np.hypot(sites[i, 0] - n, sites[i, 1] - e) / (Q[K.Q_CRUISE] * Q[K.Q_DT]),
                              max(sites[i, 2] - h, 0.0) / (Q[K.Q_CLIMB] * Q[K.Q_DT]))
+        bearing = np.arctan2(targets[i, 1] - e, targets[i, 0] - n)
+        err = abs((bearing - yaw + np.pi) % (2 * np.pi) - np.pi)
+        steps += max(err - turn, 0.0) / turn
         g = Q[K.Q_GAMMA] ** steps
         ref = Q[K.Q_STEP] * (1.0 - g) / (1.0 - Q[K.Q_GAMMA]) + g * Q[K.Q_FINAL_REWARD]
-        assert K.value_to_go(n, e, h, Q, G) == pytest.approx(ref, rel=1e-9)
+        assert K.value_to_go(n, e, h, yaw, Q, G) == pytest.approx(ref, rel=1e-9)

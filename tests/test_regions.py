@@ -175,3 +175,25 @@ def test_policy_route_runs_from_start_to_hospital_through_the_victim(small):
     assert roadmap.site_vertex("Victim A") in route
     edges = {tuple(sorted(e)) for e in roadmap.edges.tolist()}
     assert all(tuple(sorted((a, b))) in edges for a, b in zip(route[:-1], route[1:]))
+
+
+def test_mission_graph_flies_the_terrain_not_the_sampled_altitudes(small):
+    """With the world, a vertex's altitude is the terrain under it plus the cruise clearance the
+    trajectory planner keeps (the same number as the steering controller's), and an edge's length
+    is measured between those altitudes; SPARS's own altitudes are random samples of free space."""
+    from planners.heli.config import SteeringParams
+    from planners.roadmap.mission import CRUISE_CLEARANCE_M, mission_graph
+
+    world, roadmap = small
+    assert CRUISE_CLEARANCE_M == SteeringParams().cruise_clearance_m
+    graph = mission_graph(roadmap, world)
+    for v in (0, roadmap.n_vertices // 2, roadmap.n_vertices - 1):
+        n, e, _ = roadmap.positions[v]
+        assert graph.positions[v, 2] == pytest.approx(float(world.terrain.surface(n, e)) + 120.0)
+        assert graph.positions[v, :2] == pytest.approx(roadmap.positions[v, :2])
+    u, v = roadmap.edges[0]
+    a, b = graph.positions[u], graph.positions[v]
+    assert graph.lengths[0] == pytest.approx(float(np.sqrt(np.sum((a - b) ** 2))))
+    assert not np.allclose(graph.altitudes, roadmap.positions[:, 2])   # the sampled ones differ
+    higher = mission_graph(roadmap, world, clearance_m=300.0)
+    assert np.allclose(higher.altitudes - graph.altitudes, 180.0)

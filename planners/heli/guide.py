@@ -70,12 +70,17 @@ class GuideTable:
         r = self.regions(states)
         return self.targets[r].copy(), self.landing[r].copy()
 
-    def steps_to_go(self, states: np.ndarray, cruise_mps: float, climb_mps: float, dt_s: float) -> np.ndarray:
-        """Expected steps from each state to the end of the objective (what the rollouts' value-to-go uses)."""
+    def steps_to_go(self, states: np.ndarray, cruise_mps: float, climb_mps: float, dt_s: float,
+                    turn_step_rad: float = 0.0) -> np.ndarray:
+        """Expected steps from each state to the end of the objective (what the rollouts' value-to-go
+        uses). With `turn_step_rad` > 0 and a heading column, the turn toward the region's target
+        counts too."""
         pts = np.ascontiguousarray(states[:, :3], dtype=np.float64)
+        has_yaw = turn_step_rad > 0.0 and states.shape[1] > 3
+        yaw = np.ascontiguousarray(states[:, 3] if has_yaw else np.zeros(states.shape[0]), dtype=np.float64)
         out = np.empty(pts.shape[0])
-        steps_to_go_kernel(self.sites, self.ctg_steps, self.metric_3d, self.final_top_m, pts, cruise_mps, climb_mps,
-                           dt_s, out)
+        steps_to_go_kernel(self.sites, self.targets, self.ctg_steps, self.metric_3d, self.final_top_m, pts, yaw,
+                           has_yaw, cruise_mps, climb_mps, dt_s, turn_step_rad, out)
         return out
 
 
@@ -104,21 +109,41 @@ def regions_kernel(sites, metric_3d, points, out):
 
 
 @njit(cache=True, inline="always")
-def steps_to_go_one(sites, ctg_steps, metric_3d, top, n, e, h, cruise_mps, climb_mps, dt_s):
+def turn_steps(n, e, yaw, tn, te, turn_step):
+    """Steps of turning toward (tn, te) beyond the first (which is flown while moving on)."""
+    dn = tn - n
+    de = te - e
+    if dn * dn + de * de < 1.0:
+        return 0.0
+    err = np.arctan2(de, dn) - yaw + np.pi
+    err = abs(err - 2.0 * np.pi * np.floor(err / (2.0 * np.pi)) - np.pi)
+    return max(err - turn_step, 0.0) / turn_step
+
+
+@njit(cache=True, inline="always")
+def steps_to_go_one(sites, targets, ctg_steps, metric_3d, top, n, e, h, yaw, has_yaw, cruise_mps, climb_mps, dt_s,
+                    turn_step):
     """Steps from (n, e, h) to the end of the objective: to the region's site, then the site's own;
-    at least the steps of the descent to `top` (flown on the way, so a maximum, not a sum)."""
+    at least the steps of the descent to `top` (flown on the way, so a maximum, not a sum). With the
+    heading known, plus the turn toward the region's target: without it, a state flying away from
+    its route is valued as if it could fly back at once, and a rollout that leaves the local map
+    heading away looks as good as one that turns back (measured: an aircraft that overshot a corner
+    of its delivery route flew on 22 km the wrong way, every step's best action "straight on")."""
     i, _ = nearest_site(sites, metric_3d, n, e, h)
     horizontal = np.hypot(sites[i, 0] - n, sites[i, 1] - e)
     climb = max(sites[i, 2] - h, 0.0)
     steps = ctg_steps[i] + max(horizontal / (cruise_mps * dt_s), climb / (climb_mps * dt_s))
+    if has_yaw:
+        steps += turn_steps(n, e, yaw, targets[i, 0], targets[i, 1], turn_step)
     return max(steps, (h - top) / (climb_mps * dt_s))
 
 
 @njit(cache=True)
-def steps_to_go_kernel(sites, ctg_steps, metric_3d, top, points, cruise_mps, climb_mps, dt_s, out):
+def steps_to_go_kernel(sites, targets, ctg_steps, metric_3d, top, points, yaw, has_yaw, cruise_mps, climb_mps, dt_s,
+                       turn_step, out):
     for k in range(points.shape[0]):
-        out[k] = steps_to_go_one(sites, ctg_steps, metric_3d, top, points[k, 0], points[k, 1], points[k, 2],
-                                 cruise_mps, climb_mps, dt_s)
+        out[k] = steps_to_go_one(sites, targets, ctg_steps, metric_3d, top, points[k, 0], points[k, 1], points[k, 2],
+                                 yaw[k], has_yaw, cruise_mps, climb_mps, dt_s, turn_step)
 
 
 @njit(cache=True, inline="always")

@@ -5,7 +5,8 @@ Both reuse the foundation's kernels (eq. 2 `eq2_step`, the collision distance ke
 into tuples built by `problem.py`:
 
   W (world)   terrain raster, packed obstacles + grid, packed active no-fly zones
-  L (locator) the target landing zone's point-in-zone grid (empty arrays: no landing target)
+  L (locator) the target landing zone's point-in-zone grid and the approach table (approach_table.py)
+              for its touchdown circle (empty arrays: no landing target)
   G (guide)   GuideTable arrays: sites, targets, landing, ctg_steps
   Q           float parameters (Q_* indices below), P steering parameters (config.S_*)
 
@@ -27,7 +28,7 @@ from scenarios.obstacles import obstacle_clearance
 (Q_GAMMA, Q_STEP, Q_CEILING, Q_COLLISION, Q_GOAL, Q_LAND_OK, Q_LAND_FAIL, Q_FUEL_OUT,
  Q_GOAL_N, Q_GOAL_E, Q_GOAL_H, Q_GOAL_R, Q_GOAL_ON, Q_LAND_AGL, Q_LAND_SPEED,
  Q_MAP_N, Q_MAP_E, Q_MAP_HALF, Q_FINAL_REWARD, Q_CAPTURE, Q_CAN_LAND, Q_METRIC_3D, Q_RADIUS,
- Q_CRUISE, Q_CLIMB, Q_DT, Q_VMAX, Q_FUEL_BURN, Q_TAIL, Q_FINAL_TOP, Q_COUNT) = range(31)
+ Q_CRUISE, Q_CLIMB, Q_DT, Q_VMAX, Q_FUEL_BURN, Q_TAIL, Q_FINAL_TOP, Q_TURN_STEP, Q_COUNT) = range(32)
 
 # Why an episode ended (diagnostics, tests, the closed loop's failure reasons).
 OUT_NONE, OUT_COLLISION, OUT_GOAL, OUT_LANDED, OUT_LAND_FAILED, OUT_FUEL, OUT_MAP_EXIT = range(7)
@@ -59,10 +60,10 @@ def hit_codes(points, W, radius):
 
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")
-def value_to_go(n, e, h, Q, G):
+def value_to_go(n, e, h, yaw, Q, G):
     sites, targets, landing, ctg = G
-    steps = steps_to_go_one(sites, ctg, Q[Q_METRIC_3D] > 0.5, Q[Q_FINAL_TOP], n, e, h, Q[Q_CRUISE], Q[Q_CLIMB],
-                            Q[Q_DT])
+    steps = steps_to_go_one(sites, targets, ctg, Q[Q_METRIC_3D] > 0.5, Q[Q_FINAL_TOP], n, e, h, yaw, True,
+                            Q[Q_CRUISE], Q[Q_CLIMB], Q[Q_DT], Q[Q_TURN_STEP])
     return discounted_value(steps, Q[Q_GAMMA], Q[Q_STEP], Q[Q_FINAL_REWARD])
 
 
@@ -71,7 +72,7 @@ def transition_reward(src, k, dst, j, action, hit, Q, W, L, G):
     """Reward, terminal flag and outcome of src[k] --action--> dst[j] (hit = collision code of dst[j])."""
     z, zn0, ze0, zcell = W[0], W[1], W[2], W[3]
     if action == LAND:
-        lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy = L
+        lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy = L[0], L[1], L[2], L[3], L[4], L[5], L[6], L[7]
         n, e = src[k, 0], src[k, 1]
         agl = src[k, 2] - surface_at(z, zn0, ze0, zcell, n, e)
         ok = src[k, 4] < Q[Q_LAND_SPEED] and agl <= Q[Q_LAND_AGL] and \
@@ -94,7 +95,7 @@ def transition_reward(src, k, dst, j, action, hit, Q, W, L, G):
             return r + Q[Q_GOAL], True, OUT_GOAL
     half = Q[Q_MAP_HALF]
     if abs(dst[j, 0] - Q[Q_MAP_N]) > half or abs(dst[j, 1] - Q[Q_MAP_E]) > half:
-        return r + Q[Q_GAMMA] * value_to_go(dst[j, 0], dst[j, 1], dst[j, 2], Q, G), True, OUT_MAP_EXIT
+        return r + Q[Q_GAMMA] * value_to_go(dst[j, 0], dst[j, 1], dst[j, 2], dst[j, 3], Q, G), True, OUT_MAP_EXIT
     return r, False, OUT_NONE
 
 
@@ -133,12 +134,12 @@ def step_kernel(states, actions, action_ids, rates, ctrl_sigma, obs_sigma, rng, 
 def policy_one(states, k, Q, W, L, G, P):
     """The rollout policy at row k: the region's target, then the steering controller (Action value)."""
     z, zn0, ze0, zcell = W[0], W[1], W[2], W[3]
-    lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy = L
+    lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, A, AP = L
     sites, targets, landing, ctg = G
     i, _ = nearest_site(sites, Q[Q_METRIC_3D] > 0.5, states[k, 0], states[k, 1], states[k, 2])
     return steer_one(states[k, 0], states[k, 1], states[k, 2], states[k, 3], states[k, 4],
                      targets[i, 0], targets[i, 1], targets[i, 2], landing[i], Q[Q_CAN_LAND] > 0.5, Q[Q_CAPTURE],
-                     z, zn0, ze0, zcell, lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, P)
+                     z, zn0, ze0, zcell, lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, A, AP, P)
 
 
 @njit(cache=True, nogil=True)
@@ -198,5 +199,5 @@ def rollout_kernel(states, depth, rates, ctrl_sigma, rng, Q, W, L, G, P, out_val
     if Q[Q_TAIL] > 0.5:
         for j in range(n_alive):
             k = alive[j]
-            out_values[k] += weight[k] * value_to_go(cur[k, 0], cur[k, 1], cur[k, 2], Q, G)
+            out_values[k] += weight[k] * value_to_go(cur[k, 0], cur[k, 1], cur[k, 2], cur[k, 3], Q, G)
     return steps

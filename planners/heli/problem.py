@@ -32,13 +32,16 @@ from planners.heli.kernels import (OUTCOME_NAMES, Q_CAN_LAND, Q_CAPTURE, Q_CEILI
                                    Q_CRUISE, Q_DT, Q_FINAL_REWARD, Q_FINAL_TOP, Q_FUEL_BURN, Q_FUEL_OUT, Q_GAMMA,
                                    Q_GOAL, Q_GOAL_E, Q_GOAL_H, Q_GOAL_N, Q_GOAL_ON, Q_GOAL_R, Q_LAND_AGL, Q_LAND_FAIL,
                                    Q_LAND_OK, Q_LAND_SPEED, Q_MAP_E, Q_MAP_HALF, Q_MAP_N, Q_METRIC_3D, Q_RADIUS,
-                                   Q_STEP, Q_TAIL, Q_VMAX, hit_codes, policy_kernel, rollout_kernel, step_kernel)
+                                   Q_STEP, Q_TAIL, Q_TURN_STEP, Q_VMAX, hit_codes, policy_kernel, rollout_kernel, step_kernel)
+from planners.heli.approach_table import NO_TABLE, NO_TABLE_AP, approach_table, spec_for
 from planners.pomdp.problem import StepResult
 from scenarios.helicopter import NAVIGATION_ACTIONS, OBS_DIM, STATE_DIM, Action
 from scenarios.no_fly import NoFlyZone, ZoneSet
 
 EMPTY_LOCATOR = (0.0, 0.0, 1.0, 1, 1, np.zeros(2, dtype=np.int64), np.zeros(0, dtype=np.int32),
-                 np.zeros((0, 3, 2)))
+                 np.zeros((0, 3, 2)), NO_TABLE, NO_TABLE_AP)
+# The approach table's touchdown circle is at least two of its cells wide (approach_table.py).
+MIN_APPROACH_CAPTURE_M = 10.0
 
 
 @dataclass(frozen=True)
@@ -63,14 +66,16 @@ def world_arrays(world) -> tuple:
             np.ascontiguousarray(boxes, dtype=np.float64))
 
 
-def locator_arrays(world, zone_id: int | None) -> tuple:
-    """The L tuple of kernels.py for one landing zone (EMPTY_LOCATOR for None)."""
+def locator_arrays(world, zone_id: int | None, capture_m: float = MIN_APPROACH_CAPTURE_M) -> tuple:
+    """The L tuple of kernels.py for one landing zone (EMPTY_LOCATOR for None): its point-in-zone
+    grid and the approach table of a touchdown circle of `capture_m`."""
     if zone_id is None or zone_id < 0:
         return EMPTY_LOCATOR
     a = world.landing_zones.locator(int(zone_id)).arrays
+    table = approach_table(spec_for(world.model.vehicle, max(capture_m, MIN_APPROACH_CAPTURE_M)))
     return (float(a.x0), float(a.y0), float(a.cell), int(a.nx), int(a.ny),
             np.ascontiguousarray(a.cell_start, dtype=np.int64), np.ascontiguousarray(a.cell_triangles, dtype=np.int32),
-            np.ascontiguousarray(a.tri_xy, dtype=np.float64))
+            np.ascontiguousarray(a.tri_xy, dtype=np.float64), table.values, table.packed())
 
 
 def guide_arrays(table: GuideTable) -> tuple:
@@ -111,7 +116,7 @@ class HeliPOMDP:
         self._ctrl_sigma = self.model.noise.control_sigmas()
         self._obs_sigma = self.model.noise.observation_sigmas()
         self._P = self.steering.packed(self.model.vehicle)
-        self._L = locator_arrays(world, self.landing_zone_id if self.landing else None)
+        self._L = EMPTY_LOCATOR
         self._rollout_rng = np.random.default_rng(rollout_seed)
         self.rollout_steps = 0       # model steps simulated inside heuristic_value (ABT does not see them)
         self.rollout_calls = 0
@@ -158,6 +163,7 @@ class HeliPOMDP:
         q[Q_DT] = v.dt_s
         q[Q_VMAX] = v.v_max
         q[Q_FUEL_BURN] = v.fuel_per_step_kg
+        q[Q_TURN_STEP] = self.turn_step_rad
         return q
 
     def set_table(self, table: GuideTable) -> None:
@@ -165,6 +171,8 @@ class HeliPOMDP:
         if self.landing and table.landing_zone_id not in (-1, self.landing_zone_id):
             raise ValueError(f"guide table targets landing zone {table.landing_zone_id}, problem lands on "
                              f"{self.landing_zone_id}")
+        if self.landing and (not hasattr(self, "table") or table.capture_m != self.table.capture_m):
+            self._L = locator_arrays(self.world, self.landing_zone_id, table.capture_m)
         self.table = table
         self._G = guide_arrays(table)
         if hasattr(self, "_Q"):
@@ -309,11 +317,16 @@ class HeliPOMDP:
         self._check_zones()
         return hit_codes(np.ascontiguousarray(states, dtype=np.float64), self._W, self.model.vehicle.radius_m)
 
+    @property
+    def turn_step_rad(self) -> float:
+        v = self.model.vehicle
+        return float(np.radians(v.turn_rate_deg) * v.dt_s)
+
     def value_to_go(self, states: np.ndarray) -> np.ndarray:
         """The guide's value of each state: its steps to go at -10 each, then the objective's reward."""
         c = self.config
         steps = self.table.steps_to_go(states, self.steering.cruise_speed_mps, self.model.vehicle.climb_rate,
-                                       self.model.vehicle.dt_s)
+                                       self.model.vehicle.dt_s, self.turn_step_rad)
         g = c.discount ** steps
         return c.rewards.step * (1.0 - g) / (1.0 - c.discount) + g * self.table.final_reward
 

@@ -80,7 +80,7 @@ class RoadmapGuide:
         h = world.hospital
         self.hospital_target = np.array([h.north, h.east, h.elevation + self.legs.deliver_agl_m])
         victims = [world.victims[i] for i in sorted(status.known)]
-        planner = MissionPlanner(mission_graph(roadmap), mission_spec(roadmap, world, victims=victims), solver=solver)
+        planner = MissionPlanner(mission_graph(roadmap, world, self.steering.cruise_clearance_m), mission_spec(roadmap, world, victims=victims), solver=solver)
         self._index_of = {v.name: i for i, v in enumerate(world.victims)}
         self.removed_edges: list[tuple[int, int]] = []
         self.unflyable_reports: list[tuple[int, int]] = []

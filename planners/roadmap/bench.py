@@ -111,7 +111,7 @@ def run_mission_bench(options: MissionBenchOptions) -> dict:
     t0 = time.perf_counter()
     roadmap = build_roadmap(w1, config, victims=world_sites([w1, w2, w3]))
     build_s = time.perf_counter() - t0
-    graph = mission_graph(roadmap)
+    graph = mission_graph(roadmap, w1)
 
     # -- scenarios 1 and 2 ---------------------------------------------------------------------
     spec1 = mission_spec(roadmap, w1)

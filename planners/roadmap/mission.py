@@ -4,6 +4,14 @@ The hospital's vertex is its site guard; a victim's vertex is the vertex whose V
 the point above the victim where the roadmap placed its site (the site guard itself when the
 roadmap was built with that victim; the nearest vertex otherwise, e.g. for a victim reported in
 flight). The start vertex is the region of the aircraft's position.
+
+A vertex's altitude in the mission graph is the altitude the trajectory planner flies in its region:
+the terrain under the vertex plus the cruise clearance (`flight_altitudes`), not the altitude SPARS
+sampled it at. The SSP's cloud penalty ("+900 s when the vertex left is above the ceiling") then
+charges the regions where the terrain forces the aircraft into cloud, and an edge's travel time is
+that of the flight: a random vertex altitude above the ceiling would otherwise make the SSP detour
+around a region the aircraft crosses well below the cloud (measured: scenario 1's delivery route on
+roadmap seed 0 went 2 km north and back to avoid a vertex sampled at 1,315 m over ground at 131 m).
 """
 from __future__ import annotations
 
@@ -15,8 +23,27 @@ from planners.ssp.model import MissionGraph, MissionSpec, MissionState, Victim
 from scenarios.helicopter import FUEL
 
 
-def mission_graph(roadmap: Roadmap) -> MissionGraph:
-    return MissionGraph(roadmap.positions, roadmap.edges, roadmap.lengths)
+# The trajectory planner's cruise clearance above the terrain (planners.heli.config.SteeringParams,
+# which passes its own value; a test pins the two equal).
+CRUISE_CLEARANCE_M = 120.0
+
+
+def flight_altitudes(roadmap: Roadmap, world, clearance_m: float = CRUISE_CLEARANCE_M) -> np.ndarray:
+    """Terrain under each vertex plus the cruise clearance [V]."""
+    p = np.asarray(roadmap.positions, dtype=np.float64)
+    return np.asarray(world.terrain.surface(p[:, 0], p[:, 1]), dtype=np.float64) + clearance_m
+
+
+def mission_graph(roadmap: Roadmap, world=None, clearance_m: float = CRUISE_CLEARANCE_M) -> MissionGraph:
+    """The SSP's graph. With the world, vertex altitudes are the flight altitudes (module docstring)
+    and edge lengths are measured between them; without it, SPARS's own positions and lengths."""
+    if world is None:
+        return MissionGraph(roadmap.positions, roadmap.edges, roadmap.lengths)
+    positions = np.array(roadmap.positions, dtype=np.float64)
+    positions[:, 2] = flight_altitudes(roadmap, world, clearance_m)
+    edges = np.asarray(roadmap.edges, dtype=np.int64).reshape(-1, 2)
+    lengths = np.linalg.norm(positions[edges[:, 0]] - positions[edges[:, 1]], axis=1)
+    return MissionGraph(positions, edges, np.maximum(lengths, 1e-6))
 
 
 def site_vertex_at(roadmap: Roadmap, world, name: str, north: float, east: float,
@@ -86,7 +113,7 @@ def policy_route(roadmap: Roadmap, world) -> list[int]:
     from planners.ssp.sweep import FuelSweepSolver
 
     spec = mission_spec(roadmap, world)
-    problem = MissionSSP(mission_graph(roadmap), spec)
+    problem = MissionSSP(mission_graph(roadmap, world), spec)
     s0 = problem.encode(mission_start(roadmap, world, spec))
     path = policy_path(FuelSweepSolver().solve(problem, s0), s0)
     route = [int(v) for v in path.vertices]
