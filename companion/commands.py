@@ -328,3 +328,8 @@ def register(subparsers, bench) -> None:
     b.add_argument("--budget", type=_positive_float, default=0.4, help="planning seconds per step (default 0.4)")
     b.add_argument("--steps", type=positive_int, default=40, help="steps to fly (default 40)")
     b.set_defaults(func=run_bench)
+
+    # The evaluation campaigns (companion/campaign): `sm2p campaign` and `sm2p bench campaign`.
+    from companion.campaign.cli import register as register_campaign
+
+    register_campaign(subparsers, bench)
