@@ -1,0 +1,49 @@
+"""`sm2p campaign --via mavlink`: each run is `sm2p fly` (the SITL and the companion as processes over
+loopback UDP), two at once on a local cluster, each on the port the kernel gave its companion; the
+flights' tlogs stay for `sm2p replay`, whose command the failure analysis gives; the tracks come from
+the SITL's tlog and start where the scenario starts."""
+from __future__ import annotations
+
+import json
+import math
+import shlex
+from pathlib import Path
+
+import pytest
+
+from companion.cli import main
+
+
+@pytest.mark.slow
+def test_mavlink_campaign_flies_runs_as_sm2p_fly_on_ports_that_never_collide(tmp_path, capsys, world1):
+    out = tmp_path / "c"
+    code = main(["campaign", "--via", "mavlink", "--scenarios", "1", "--graphs", "1", "--runs", "2",
+                 "--episodes", "30", "--guide", "straight", "--particles", "300", "--max-steps", "12",
+                 "--workers", "2", "--out", str(out), "--no-progress"])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err[-3000:]
+    recs = [json.loads(x) for x in (out / "runs.jsonl").read_text().splitlines()]
+    assert sorted(r["key"] for r in recs) == ["s1-g0-r0-30ep-mass", "s1-g0-r1-30ep-mass"]
+    a, b = recs
+    # Flown at the same time, on two companion ports the kernel handed out.
+    assert a["started_at"] < b["finished_at"] and b["started_at"] < a["finished_at"]
+    assert isinstance(a["port"], int) and isinstance(b["port"], int) and a["port"] != b["port"]
+    start_n, start_e = float(world1.start_state[0]), float(world1.start_state[1])
+    for r in recs:
+        assert r["via"] == "mavlink" and r["guide"] == "straight" and 1 <= r["steps"] <= 12
+        assert r["cause"] in ("terrain", "obstacle", "no_fly_zone", "landing_failed", "fuel", "step_limit", "goal")
+        d = out / "flights" / r["key"]
+        assert (d / f"{r['key']}.tlog").stat().st_size > 0 and (d / f"{r['key']}-companion.tlog").stat().st_size > 0
+        assert json.loads((d / f"{r['key']}.json").read_text())["steps"] == r["steps"]
+        # the track: one point a step from the SITL's tlog, starting at the scenario's start (eq. 3 noise: 10 m)
+        assert abs(len(r["track"]) - r["steps"]) <= 1
+        assert math.hypot(r["track"][0][0] - start_n, r["track"][0][1] - start_e) < 60
+        argv = shlex.split(r["replay"])
+        assert argv[:2] == ["sm2p", "replay"] and Path(argv[2]) == d / f"{r['key']}-companion.tlog"
+        assert argv[argv.index("--seed") + 1] == str(r["run_seed"])
+    failures = (out / "failures.md").read_text()
+    for r in recs:
+        if not r["success"]:
+            assert r["replay"] in failures
+    assert (out / "tracks_s1.png").read_bytes()[:4] == b"\x89PNG"
+    assert "| 1 | 2 |" in captured.out
