@@ -109,3 +109,31 @@ def test_rollouts_are_reproducible_and_counted(world):
     assert p.rollout_steps == 2 * steps > 0
     v3, _ = p.rollouts(s, np.random.default_rng(8))
     assert not np.array_equal(v1, v3)
+
+
+def test_at_rest_over_the_zone_but_far_from_its_centre_the_controller_descends(world):
+    """Stopped over the landing zone outside the final-floor radius, 68 m up: the zone is flat, so
+    the final floor (25 m) holds there and the controller descends (30 m) and lands; with the
+    safety floor (50 m) it held at rest for ever (seen once the approach could stop off-centre)."""
+    guide = StraightLineGuide.plan(world, world.start_state, [0], room=1)
+    tn, te, _ = guide.leg.points[-1]
+    lp = HeliPOMDP(world, guide.table(guide.mission_action(np.array([[tn, te, 500.0, 0.0, 0.0, 80.0, 800.0]]))),
+                   landing_zone_id=guide.leg.zone_id)
+    loc = world.landing_zones.locator(guide.leg.zone_id)
+    floor_radius = min(lp.steering.final_floor_radius_m, 2 * guide.leg.capture_m + 50.0)
+    spot = None
+    for r in np.arange(floor_radius + 5.0, floor_radius + 200.0, 5.0):
+        for a in np.linspace(0, 2 * np.pi, 72, endpoint=False):
+            n, e = tn + r * np.cos(a), te + r * np.sin(a)
+            if loc.contains(n, e) and all(loc.contains(n + dn, e + de) for dn, de in ((40, 0), (-40, 0), (0, 40), (0, -40))):
+                spot = (n, e)
+                break
+        if spot:
+            break
+    assert spot is not None, "the zone has no point beyond the final-floor radius"
+    ground = float(world.terrain.surface(*spot))
+    state = np.array([[spot[0], spot[1], ground + 68.0, 0.3, 0.0, 80.0, 800.0]])
+    assert int(lp.controller_actions(state)[0]) == Action.DESCEND
+    low = state.copy()
+    low[0, 2] = ground + 38.0
+    assert int(lp.controller_actions(low)[0]) == Action.LAND

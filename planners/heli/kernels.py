@@ -5,8 +5,7 @@ Both reuse the foundation's kernels (eq. 2 `eq2_step`, the collision distance ke
 into tuples built by `problem.py`:
 
   W (world)   terrain raster, packed obstacles + grid, packed active no-fly zones
-  L (locator) the target landing zone's point-in-zone grid and the approach table (approach_table.py)
-              for its touchdown circle (empty arrays: no landing target)
+  L (locator) the target landing zone's point-in-zone grid (empty arrays: no landing target)
   G (guide)   GuideTable arrays: sites, targets, landing, ctg_steps
   Q           float parameters (Q_* indices below), P steering parameters (config.S_*)
 
@@ -72,7 +71,7 @@ def transition_reward(src, k, dst, j, action, hit, Q, W, L, G):
     """Reward, terminal flag and outcome of src[k] --action--> dst[j] (hit = collision code of dst[j])."""
     z, zn0, ze0, zcell = W[0], W[1], W[2], W[3]
     if action == LAND:
-        lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy = L[0], L[1], L[2], L[3], L[4], L[5], L[6], L[7]
+        lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy = L
         n, e = src[k, 0], src[k, 1]
         agl = src[k, 2] - surface_at(z, zn0, ze0, zcell, n, e)
         ok = src[k, 4] < Q[Q_LAND_SPEED] and agl <= Q[Q_LAND_AGL] and \
@@ -134,12 +133,12 @@ def step_kernel(states, actions, action_ids, rates, ctrl_sigma, obs_sigma, rng, 
 def policy_one(states, k, Q, W, L, G, P):
     """The rollout policy at row k: the region's target, then the steering controller (Action value)."""
     z, zn0, ze0, zcell = W[0], W[1], W[2], W[3]
-    lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, A, AP = L
+    lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy = L
     sites, targets, landing, ctg = G
     i, _ = nearest_site(sites, Q[Q_METRIC_3D] > 0.5, states[k, 0], states[k, 1], states[k, 2])
     return steer_one(states[k, 0], states[k, 1], states[k, 2], states[k, 3], states[k, 4],
                      targets[i, 0], targets[i, 1], targets[i, 2], landing[i], Q[Q_CAN_LAND] > 0.5, Q[Q_CAPTURE],
-                     z, zn0, ze0, zcell, lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, A, AP, P)
+                     z, zn0, ze0, zcell, lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, P)
 
 
 @njit(cache=True, nogil=True)

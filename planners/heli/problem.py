@@ -32,16 +32,14 @@ from planners.heli.kernels import (OUTCOME_NAMES, Q_CAN_LAND, Q_CAPTURE, Q_CEILI
                                    Q_CRUISE, Q_DT, Q_FINAL_REWARD, Q_FINAL_TOP, Q_FUEL_BURN, Q_FUEL_OUT, Q_GAMMA,
                                    Q_GOAL, Q_GOAL_E, Q_GOAL_H, Q_GOAL_N, Q_GOAL_ON, Q_GOAL_R, Q_LAND_AGL, Q_LAND_FAIL,
                                    Q_LAND_OK, Q_LAND_SPEED, Q_MAP_E, Q_MAP_HALF, Q_MAP_N, Q_METRIC_3D, Q_RADIUS,
-                                   Q_STEP, Q_TAIL, Q_TURN_STEP, Q_VMAX, hit_codes, policy_kernel, rollout_kernel, step_kernel)
-from planners.heli.approach_table import NO_TABLE, NO_TABLE_AP, approach_table, spec_for
+                                   Q_STEP, Q_TAIL, Q_TURN_STEP, Q_VMAX, hit_codes, policy_kernel, rollout_kernel,
+                                   step_kernel)
 from planners.pomdp.problem import StepResult
 from scenarios.helicopter import NAVIGATION_ACTIONS, OBS_DIM, STATE_DIM, Action
 from scenarios.no_fly import NoFlyZone, ZoneSet
 
 EMPTY_LOCATOR = (0.0, 0.0, 1.0, 1, 1, np.zeros(2, dtype=np.int64), np.zeros(0, dtype=np.int32),
-                 np.zeros((0, 3, 2)), NO_TABLE, NO_TABLE_AP)
-# The approach table's touchdown circle is at least two of its cells wide (approach_table.py).
-MIN_APPROACH_CAPTURE_M = 10.0
+                 np.zeros((0, 3, 2)))
 
 
 @dataclass(frozen=True)
@@ -66,16 +64,14 @@ def world_arrays(world) -> tuple:
             np.ascontiguousarray(boxes, dtype=np.float64))
 
 
-def locator_arrays(world, zone_id: int | None, capture_m: float = MIN_APPROACH_CAPTURE_M) -> tuple:
-    """The L tuple of kernels.py for one landing zone (EMPTY_LOCATOR for None): its point-in-zone
-    grid and the approach table of a touchdown circle of `capture_m`."""
+def locator_arrays(world, zone_id: int | None) -> tuple:
+    """The L tuple of kernels.py for one landing zone (EMPTY_LOCATOR for None)."""
     if zone_id is None or zone_id < 0:
         return EMPTY_LOCATOR
     a = world.landing_zones.locator(int(zone_id)).arrays
-    table = approach_table(spec_for(world.model.vehicle, max(capture_m, MIN_APPROACH_CAPTURE_M)))
     return (float(a.x0), float(a.y0), float(a.cell), int(a.nx), int(a.ny),
             np.ascontiguousarray(a.cell_start, dtype=np.int64), np.ascontiguousarray(a.cell_triangles, dtype=np.int32),
-            np.ascontiguousarray(a.tri_xy, dtype=np.float64), table.values, table.packed())
+            np.ascontiguousarray(a.tri_xy, dtype=np.float64))
 
 
 def guide_arrays(table: GuideTable) -> tuple:
@@ -116,7 +112,7 @@ class HeliPOMDP:
         self._ctrl_sigma = self.model.noise.control_sigmas()
         self._obs_sigma = self.model.noise.observation_sigmas()
         self._P = self.steering.packed(self.model.vehicle)
-        self._L = EMPTY_LOCATOR
+        self._L = locator_arrays(world, self.landing_zone_id if self.landing else None)
         self._rollout_rng = np.random.default_rng(rollout_seed)
         self.rollout_steps = 0       # model steps simulated inside heuristic_value (ABT does not see them)
         self.rollout_calls = 0
@@ -171,8 +167,6 @@ class HeliPOMDP:
         if self.landing and table.landing_zone_id not in (-1, self.landing_zone_id):
             raise ValueError(f"guide table targets landing zone {table.landing_zone_id}, problem lands on "
                              f"{self.landing_zone_id}")
-        if self.landing and (not hasattr(self, "table") or table.capture_m != self.table.capture_m):
-            self._L = locator_arrays(self.world, self.landing_zone_id, table.capture_m)
         self.table = table
         self._G = guide_arrays(table)
         if hasattr(self, "_Q"):

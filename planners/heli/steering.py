@@ -24,7 +24,6 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from planners.heli.approach_table import AP_CELL, AP_HALF, AP_TURN, H_ACCEL, H_DECEL, H_LEFT, H_RIGHT, best_action
 from planners.heli.config import (S_ACCEL, S_ALT_TOL, S_CLIMB, S_CRUISE_CLEAR, S_CRUISE_SPEED, S_DT,
                                   S_FINAL_CLEAR, S_FINAL_FLOOR, S_FINAL_FLOOR_RADIUS, S_FINAL_RADIUS,
                                   S_HEADING_TOL, S_LAND_AGL, S_LAND_SPEED,
@@ -95,32 +94,8 @@ def envelope(n, e, h, yaw, step, reach, sample, floor_clear, dh_step, z, zn0, ze
 
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")
-def approach_action(A, AP, n, e, h, yaw, v, tn, te, dt, dv, dh_step, land_agl, z, zn0, ze0, zcell):
-    """The landing approach's horizontal action from the shortest-path table (approach_table.py):
-    the touchdown point in the aircraft's frame, the speed level and the descents still needed."""
-    dn = tn - n
-    de = te - e
-    c = np.cos(yaw)
-    s = np.sin(yaw)
-    fwd = dn * c + de * s
-    right = -dn * s + de * c
-    above = h - (surface_at(z, zn0, ze0, zcell, tn, te) + land_agl)
-    m = int(np.ceil(above / dh_step - 1e-9)) if above > 0.0 else 0
-    a, _ = best_action(A, AP[AP_HALF], AP[AP_CELL], dt, dv, AP[AP_TURN], fwd, right, v, m)
-    if a == H_ACCEL:
-        return ACCELERATE
-    if a == H_DECEL:
-        return DECELERATE
-    if a == H_LEFT:
-        return TURN_LEFT
-    if a == H_RIGHT:
-        return TURN_RIGHT
-    return HOLD
-
-
-@njit(cache=True, fastmath=FASTMATH, inline="always")
 def steer_one(n, e, h, yaw, v, tn, te, th, landing, can_land, capture,
-              z, zn0, ze0, zcell, lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, A, AP, P):
+              z, zn0, ze0, zcell, lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, P):
     """One action (scenarios.helicopter.Action value) for one state; see the module docstring."""
     dt = P[S_DT]
     vmax = P[S_VMAX]
@@ -207,11 +182,7 @@ def steer_one(n, e, h, yaw, v, tn, te, th, landing, can_land, capture,
                 return CLIMB
             return DECELERATE  # at rest: holds the state
         plan = HOLD
-        tabulated = A.shape[2] > 1 and max(abs(dn), abs(de)) < 0.95 * AP[AP_HALF]
-        if tabulated:
-            plan = approach_action(A, AP, n, e, h, yaw, v, tn, te, dt, dv, dh_step,
-                                   P[S_LAND_AGL], z, zn0, ze0, zcell)
-        elif abs(herr) > P[S_STOP_TURN]:
+        if abs(herr) > P[S_STOP_TURN]:
             plan = DECELERATE if moving else turn
         else:
             along = d * np.cos(herr)
@@ -227,8 +198,8 @@ def steer_one(n, e, h, yaw, v, tn, te, th, landing, can_land, capture,
             fly = brake_distance(v, dt, dv)
         elif plan == ACCELERATE:
             fly = dt * v + brake_distance(min(v + dv, vmax), dt, dv)
-        elif plan == HOLD or moving:
-            fly = dt * v + brake_distance(v, dt, dv)   # a turn at speed flies on for a step too
+        elif plan == HOLD:
+            fly = dt * v + brake_distance(v, dt, dv)
         else:
             fly = 0.0  # turning on the spot
         worst, worst_wait, worst_flat, next_need = -np.inf, -np.inf, -np.inf, -np.inf
@@ -253,15 +224,6 @@ def steer_one(n, e, h, yaw, v, tn, te, th, landing, can_land, capture,
         descend_ok = (worst_flat + dh_step <= 0.0) and (agl - dh_step >= floor_clear)
         if plan == TURN_LEFT or plan == TURN_RIGHT:
             return plan
-        if tabulated:
-            # The table chose the horizontal motion; neutral leaves the step to the altitude.
-            if plan == ACCELERATE or plan == DECELERATE:
-                return plan
-            if alt_err < -alt_tol:
-                return CLIMB
-            if descend_ok and alt_err > alt_tol:
-                return DESCEND
-            return CLIMB if (alt_err < 0 or not descend_ok) else DESCEND
         if abs(herr) > P[S_HEADING_TOL]:
             return turn
         if abs(alt_err) > alt_tol:
@@ -329,9 +291,9 @@ def steer_one(n, e, h, yaw, v, tn, te, th, landing, can_land, capture,
 
 @njit(cache=True)
 def steer_batch(states, targets, landing, can_land, capture, z, zn0, ze0, zcell,
-                lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, A, AP, P, out):
+                lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, P, out):
     """steer_one for every row: states [N, >=5], targets [N, 3], landing bool [N] -> out int64 [N]."""
     for k in range(states.shape[0]):
         out[k] = steer_one(states[k, 0], states[k, 1], states[k, 2], states[k, 3], states[k, 4],
                            targets[k, 0], targets[k, 1], targets[k, 2], landing[k], can_land, capture,
-                           z, zn0, ze0, zcell, lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, A, AP, P)
+                           z, zn0, ze0, zcell, lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, P)
