@@ -36,7 +36,8 @@ import numpy as np
 
 from companion.advice import (FLAG_ABOVE_CEILING, FLAG_GOAL_CONDITIONS, FLAG_LANDING_MODEL,
                               FLAG_REPLANNING, FLAG_STALE, UINT16_MAX, Advice, advice_text, encode_advice)
-from companion.link import SEVERITY_INFO, SEVERITY_NOTICE, SEVERITY_WARNING, CompanionLink
+from companion.link import SEVERITY_CRITICAL, SEVERITY_INFO, SEVERITY_NOTICE, SEVERITY_WARNING, CompanionLink
+from companion.params import GUIDES, REGIONS, SOLVERS
 from companion.telemetry import Observation, StepObserver
 from planners.belief import SIRBelief
 from planners.heli.agent import MissionAgent, MissionStatus
@@ -73,6 +74,7 @@ class CopilotStats:
     episodes: list = field(default_factory=list)
     update_ms: list = field(default_factory=list)
     warnings: list = field(default_factory=list)
+    param_changes: list = field(default_factory=list)
 
 
 def _zone_key(z) -> tuple:
@@ -131,6 +133,9 @@ class Copilot:
         self.replanning = False
         self._warned: dict[str, float] = {}
         self._fallback_ready = False
+        self.advice_every = 1               # SM2P_ADV_RATE: the advice in words every N steps
+        self._advice_said = None
+        self._mission_said = None
 
     # ----- the loop -----------------------------------------------------------------------------
     def run(self, should_stop=lambda: False) -> None:
@@ -243,7 +248,9 @@ class Copilot:
             if self.executing is not None and self.executing[1] == "outside":
                 self._back_on_map(obs)
             self._finish_previous(obs)
+            rebuilt = self._apply_params()
             zones, changed = self._apply_updates()
+            changed |= rebuilt and self.agent is not None
             if self.belief is None:
                 self._start_belief(obs)
             if self.agent is None:
@@ -256,10 +263,10 @@ class Copilot:
             self.stats.faults += 1
             self.link.health.report_fault(repr(exc))
             if isinstance(exc, PlannerThreadError):
-                self._warn(f"planner fault at k{k}: {exc.thread} {type(exc.original).__name__}")
+                self._warn(f"planner fault at k{k}: {exc.thread} {type(exc.original).__name__}", SEVERITY_CRITICAL)
                 self._recover_belief(exc, obs)
             else:
-                self._warn(f"planner fault at k{k}: {type(exc).__name__}")
+                self._warn(f"planner fault at k{k}: {type(exc).__name__}", SEVERITY_CRITICAL)
             self.stats.warnings.append(traceback.format_exc(limit=4))
             advice = self._fallback(obs)
         self._publish(advice)
@@ -591,12 +598,106 @@ class Copilot:
 
     def _publish(self, advice: Advice) -> None:
         link = self.link
-        link.post(encode_advice(link.router.mav, self.world.frame, advice))
-        mean = advice.mean
-        link.statustext(SEVERITY_INFO, advice_text(advice, None if mean is None else (mean[0], mean[1])))
+        mav = link.router.mav
+        link.post(encode_advice(mav, self.world.frame, advice))
+        # What stock ground stations can plot: the advice's Q, the belief's spread and ESS, planning time.
+        spread = float(np.hypot(advice.std[0], advice.std[1])) if advice.std is not None else math.nan
+        for name, value in (("SM2P_Q", advice.expected_value), ("SM2P_SPRD", spread), ("SM2P_ESS", advice.ess),
+                            ("SM2P_PLMS", advice.planning_ms)):
+            link.post(mav.named_value_float_encode(advice.time_boot_ms & 0xFFFFFFFF, name.encode("ascii"),
+                                                   float(value)))
+        mission = (advice.mission_kind, advice.target_label)
+        if mission != self._mission_said and advice.mission_kind != "none":
+            words = {"move": "to", "deliver": "deliver to", "pickup": "pick-up", "give_up": "give up"}
+            link.statustext(SEVERITY_NOTICE, f"SM2P: mission k{advice.step}: "
+                                             f"{words.get(advice.mission_kind, advice.mission_kind)} "
+                                             f"{advice.target_label}".rstrip())
+            self._mission_said = mission
+        said = (advice.action, advice.mission_kind, advice.target_label)
+        if advice.step % self.advice_every == 0 or said != self._advice_said:
+            mean = advice.mean
+            link.statustext(SEVERITY_INFO, advice_text(advice, None if mean is None else (mean[0], mean[1])))
+            self._advice_said = said
         self.stats.advice_sent += 1
 
-    def _warn(self, text: str) -> None:
+    # ----- parameters (params.py): published once, applied at the next step -----------------------
+    def param_values(self) -> dict:
+        o = self.options
+        return {"SM2P_BUDGET": float(o.budget_s or 0.0) if o.budget_episodes is None else 0.0,
+                "SM2P_EPISODES": float(o.budget_episodes or 0), "SM2P_PARTICLES": float(o.belief.num_particles),
+                "SM2P_REGION": float(REGIONS.index(o.region_mode)), "SM2P_DEV_MODEL": float(o.belief.deviation_prob),
+                "SM2P_SOLVER": float(SOLVERS.index(o.mission_solver)), "SM2P_GUIDE": float(GUIDES.index(o.guide_kind)),
+                "SM2P_ADV_RATE": float(self.advice_every), "SM2P_VERBOSE": float(getattr(self.link, "verbosity",
+                                                                                          SEVERITY_INFO))}
+
+    def check_param(self, name: str, value: float) -> str | None:
+        """The companion's own rules for a parameter value (the range is params.py's)."""
+        if name == "SM2P_GUIDE" and GUIDES[int(value)] == "roadmap" and self.options.roadmap is None:
+            return "SM2P_GUIDE: no roadmap loaded (start with --guide roadmap)"
+        return None
+
+    def _apply_params(self) -> bool:
+        """The parameters set since the last step; True when the tree must be rebuilt."""
+        params = getattr(self.link, "params", None)
+        changes = params.take() if params is not None else {}
+        if not changes:
+            return False
+        o = self.options
+        belief, rebuild, reset = o.belief, False, False
+        kw = {}
+        for name, v in changes.items():
+            if name == "SM2P_BUDGET" and v > 0:
+                kw.update(budget_s=float(v), budget_episodes=None)
+            elif name == "SM2P_EPISODES" and v > 0:
+                kw.update(budget_episodes=int(v))
+            elif name == "SM2P_PARTICLES":
+                belief = replace(belief, num_particles=int(v))
+                reset = True
+            elif name == "SM2P_DEV_MODEL":
+                belief = replace(belief, deviation_prob=float(v))
+            elif name == "SM2P_REGION":
+                kw["region_mode"] = REGIONS[int(v)]
+                rebuild = True
+            elif name == "SM2P_SOLVER":
+                kw["mission_solver"] = SOLVERS[int(v)]
+                rebuild = True
+            elif name == "SM2P_GUIDE":
+                kw["guide_kind"] = GUIDES[int(v)]
+                rebuild = True
+            elif name == "SM2P_ADV_RATE":
+                self.advice_every = int(v)
+            elif name == "SM2P_VERBOSE":
+                self.link.verbosity = int(v)
+        self.options = replace(o, belief=belief, **kw)
+        config = getattr(self.link, "config", None)
+        if kw.get("budget_s") and config is not None:
+            # The loop blocks a budget (twice on a fresh tree): the heartbeat's stall limit follows.
+            self.link.config = replace(config, stall_s=max(config.stall_s, 3.0 * kw["budget_s"] + 5.0))
+        if self.belief is not None:
+            self.belief.config = replace(self.belief.config, deviation_prob=belief.deviation_prob,
+                                         num_particles=belief.num_particles)
+            if self.belief.particles.shape[0] != belief.num_particles:
+                self._resample_belief(belief.num_particles)
+        if self.agent is not None:
+            self.agent.options = self.options
+            if rebuild:
+                self._rebuild_agent()
+            elif reset:
+                self.agent.reset_planner()
+        self.link.statustext(SEVERITY_NOTICE, "SM2P: set " + ", ".join(f"{k[5:]}={v:g}" for k, v in changes.items()))
+        self.stats.param_changes.append({"changes": {k: float(v) for k, v in changes.items()}})
+        return rebuild
+
+    def _resample_belief(self, n: int) -> None:
+        """The belief with n particles: drawn from the current ones by weight (then equally weighted)."""
+        b = self.belief
+        w = np.exp(b.log_weights - np.max(b.log_weights))
+        w /= w.sum()
+        idx = self.belief_rng.choice(b.particles.shape[0], size=n, p=w)
+        b.particles = np.ascontiguousarray(b.particles[idx])
+        b.log_weights = np.zeros(n)
+
+    def _warn(self, text: str, severity: int = SEVERITY_WARNING) -> None:
         """A STATUSTEXT warning, the same text at most every 10 s (a bad stream repeats itself at 1 Hz);
         every occurrence still counts where it is counted. The copilot's clock: the log's in a replay, so
         a replay warns as the recorded run did."""
@@ -605,7 +706,7 @@ class Copilot:
             return
         self._warned[text] = now
         self.stats.warnings.append(text)
-        self.link.statustext(SEVERITY_WARNING, f"SM2P: {text}")
+        self.link.statustext(severity, f"SM2P: {text}")
 
     # ----- the record -------------------------------------------------------------------------
     def summary(self) -> dict:
@@ -614,7 +715,9 @@ class Copilot:
         o = self.options
         return {"config": {"seed": self.config.seed, "budget_s": o.budget_s, "episodes": o.budget_episodes,
                            "particles": o.belief.num_particles, "lockstep": self.config.lockstep,
-                           "region": o.region_mode, "deviation_model": o.belief.deviation_prob},
+                           "region": o.region_mode, "deviation_model": o.belief.deviation_prob,
+                           "guide": o.guide_kind, "mission_solver": o.mission_solver, "advice_every": self.advice_every},
+                "param_changes": s.param_changes,
                 "advice_sent": s.advice_sent, "steps_observed": s.steps_observed, "gaps": s.gaps, "faults": s.faults,
                 "replans": s.replans, "takeoffs": s.takeoffs, "reboots": s.reboots,
                 "outside_map_steps": s.outside_map_steps, "fallback_errors": s.fallback_errors, "pickups": s.pickups,

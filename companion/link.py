@@ -11,10 +11,18 @@ and the mission protocol; the decision loop never touches a socket. It
 - asks the autopilot for the telemetry it needs with MAV_CMD_SET_MESSAGE_INTERVAL, re-sent until a
   COMMAND_ACK answers (the result is kept per message);
 - answers mission, fence and rally uploads (mission_inbox.py) and keeps the cloud ceiling;
+- serves the companion's settings as MAVLink parameters (params.py);
+- sends ONBOARD_COMPUTER_STATUS (CPU load, memory, uptime) every `health_s`;
+- sends STATUSTEXT as ground stations expect: severities by kind (advice INFO, mission changes
+  NOTICE, warnings WARNING, faults CRITICAL), filtered by the SM2P_VERBOSE parameter, texts longer
+  than 50 characters split by the MAVLink 2 chunk rules (one non-zero id, chunk_seq 0, 1, ...; the
+  last chunk shorter than 50 characters, an empty one when the text fills its last chunk exactly);
+- warns (STATUSTEXT) when it refuses unsigned or badly signed traffic (a signing key set);
 - hands telemetry to the decision loop (`incoming`) and sends what the loop posts (`post`).
 """
 from __future__ import annotations
 
+import os
 import queue
 import socket
 import threading
@@ -24,6 +32,7 @@ from pathlib import Path
 
 import sm2p_dialect
 from companion.mission_inbox import MissionInbox
+from companion.params import ParamServer
 from sm2p_dialect.links import Port, open_endpoint
 from sm2p_dialect.mission_protocol import ProtocolTiming
 from sm2p_dialect.router import Router
@@ -38,7 +47,9 @@ MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_CMD_REQUEST_MESSAGE = 512
 MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_UNSUPPORTED = 0, 2, 3
 MSG_ID_HEARTBEAT = 0
-SEVERITY_WARNING, SEVERITY_NOTICE, SEVERITY_INFO = 4, 5, 6
+SEVERITY_CRITICAL, SEVERITY_WARNING, SEVERITY_NOTICE, SEVERITY_INFO = 2, 4, 5, 6
+STATUSTEXT_CHUNK = 50
+UINT8_MAX, INT8_MAX = 255, 127
 
 # What the belief needs (GLOBAL_POSITION_INT: the observation), and what helps it (the landed state
 # after a pick-up, the fuel gauge, the yaw); simulated-time microseconds.
@@ -59,6 +70,7 @@ class LinkConfig:
     timing: ProtocolTiming = ProtocolTiming()
     tlog: Path | None = None
     signing_key: bytes | None = None        # MAVLink 2 signing (sm2p_dialect/signing.py)
+    health_s: float = 10.0                  # ONBOARD_COMPUTER_STATUS period
 
 
 def is_autopilot_heartbeat(msg) -> bool:
@@ -178,6 +190,15 @@ class CompanionLink:
         self.stats = {"heartbeats": 0, "posted": 0, "commands": 0, "errors": 0,
                       "dropped_before_latch": 0}     # posts with no system id to send them as
         self.last_advice = None
+        # The parameter protocol (params.py): answered in this thread, applied by the decision loop.
+        self.params = ParamServer(self.router.mav, self.router.send, self._statustext_now, log=self._log)
+        self.verbosity = SEVERITY_INFO          # the least severe STATUSTEXT sent (SM2P_VERBOSE)
+        self._text_id = 0
+        self._started = time.monotonic()
+        self._next_health = time.monotonic() + 1.0   # the first CPU load over a second at least
+        self._cpu_last = _cpu_times()
+        self._refused_warned = 0
+        self._next_refusal_warning = 0.0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -229,7 +250,27 @@ class CompanionLink:
         self._wake.poke()
 
     def statustext(self, severity: int, text: str) -> None:
-        self.post(self.router.mav.statustext_encode(severity, text[:50].encode("ascii", "replace")))
+        """A STATUSTEXT (chunked when longer than 50 characters), unless SM2P_VERBOSE filters it out."""
+        for msg in self._statustexts(severity, text):
+            self.post(msg)
+
+    def _statustext_now(self, severity: int, text: str) -> None:
+        """As statustext, from the link thread itself."""
+        for msg in self._statustexts(severity, text):
+            self.router.send(msg)
+
+    def _statustexts(self, severity: int, text: str) -> list:
+        if severity > self.verbosity:
+            return []
+        data = text.encode("ascii", "replace")
+        mav = self.router.mav
+        if len(data) <= STATUSTEXT_CHUNK:
+            return [mav.statustext_encode(severity, data, 0, 0)]
+        self._text_id = self._text_id % 0xFFFF + 1
+        chunks = [data[i:i + STATUSTEXT_CHUNK] for i in range(0, len(data), STATUSTEXT_CHUNK)]
+        if len(chunks[-1]) == STATUSTEXT_CHUNK:
+            chunks.append(b"")          # the receiver knows the text ended by a chunk shorter than 50
+        return [mav.statustext_encode(severity, c, self._text_id, k) for k, c in enumerate(chunks[:256])]
 
     # -- the thread ------------------------------------------------------------------------------
     def _log(self, event: str, data: dict) -> None:
@@ -257,6 +298,10 @@ class CompanionLink:
                 self._heartbeat()
                 self._next_heartbeat = now + self.config.heartbeat_s
             self._announce_boot(now)
+            if now >= self._next_health:
+                self._health_status()
+                self._next_health = now + self.config.health_s
+            self._warn_refusals(now)
             if now >= self._next_interval_try:
                 self._request_intervals()
                 self._next_interval_try = now + self.config.command_retry_s
@@ -297,6 +342,38 @@ class CompanionLink:
             self._heartbeat()
         elif reply is not None:
             self.router.send(reply)
+
+    def _health_status(self) -> None:
+        """ONBOARD_COMPUTER_STATUS: the companion computer's CPU load per core (since the last report),
+        its memory, the companion's uptime. Fields it cannot know carry common.xml's 'unknown'."""
+        now_cpu = _cpu_times()
+        cores = [UINT8_MAX] * 8
+        combined = [UINT8_MAX] * 10
+        if now_cpu and self._cpu_last and len(now_cpu) == len(self._cpu_last):
+            loads = [_load(a, b) for a, b in zip(self._cpu_last, now_cpu)]
+            combined[0] = loads[0]
+            for k, v in enumerate(loads[1:9]):
+                cores[k] = v
+        self._cpu_last = now_cpu
+        used, total = _memory_mib()
+        msg = self.router.mav.onboard_computer_status_encode(
+            int(time.time() * 1e6), int((time.monotonic() - self._started) * 1000) & 0xFFFFFFFF, 0, cores, combined,
+            [UINT8_MAX] * 4, [UINT8_MAX] * 10, INT8_MAX, [INT8_MAX] * 8, [0] * 4, used, total, [0] * 4, [0] * 4,
+            [0] * 4, [0] * 6, [0] * 6, [0] * 6, [0] * 6, [0] * 6)
+        self.router.send(msg)
+        self.stats["health_reports"] = self.stats.get("health_reports", 0) + 1
+
+    def _warn_refusals(self, now: float) -> None:
+        """A STATUSTEXT WARNING when unsigned or badly signed traffic was refused (at most every 10 s)."""
+        refused = self.router.stats.get("rx_signature_refused", 0)
+        if refused <= self._refused_warned or now < self._next_refusal_warning:
+            return
+        names = ", ".join(sorted(self.router.refused_types)) or "messages"
+        self._statustext_now(SEVERITY_WARNING, f"SM2P: refused {refused - self._refused_warned} unsigned or badly "
+                                               f"signed {names} ({refused} so far)")
+        self._log("signature_refused", {"count": refused, "types": sorted(self.router.refused_types)})
+        self._refused_warned = refused
+        self._next_refusal_warning = now + 10.0
 
     def _heartbeat_now(self) -> None:
         """From any thread: the next iteration of the link thread sends a heartbeat."""
@@ -377,6 +454,9 @@ class CompanionLink:
                 and msg.target_component == COMPANION_COMPONENT:
             self._on_command(msg)
             return
+        if kind.startswith("PARAM_") and getattr(msg, "target_system", -1) == self.autopilot[0] \
+                and msg.target_component in (0, COMPANION_COMPONENT) and self.params.handle(msg):
+            return
         if kind == "SM2P_CLOUD_CEILING":
             if self.inbox is None:
                 self._early_ceilings = self._early_ceilings[-9:] + [msg]   # applied once the map is in
@@ -387,3 +467,38 @@ class CompanionLink:
             return
         if msg.get_srcSystem() == self.autopilot[0] and kind in TELEMETRY:
             self.incoming.put(msg)
+
+
+def _cpu_times() -> list[tuple[int, int]] | None:
+    """(busy, total) jiffies of all CPUs, then of each CPU, from /proc/stat (None where there is none)."""
+    try:
+        with open("/proc/stat", encoding="ascii") as fh:
+            rows = [line.split() for line in fh if line.startswith("cpu")]
+    except OSError:
+        return None
+    out = []
+    for r in rows:
+        v = [int(x) for x in r[1:]]
+        idle = v[3] + (v[4] if len(v) > 4 else 0)
+        out.append((sum(v) - idle, sum(v)))
+    return out
+
+
+def _load(a: tuple[int, int], b: tuple[int, int]) -> int:
+    busy, total = b[0] - a[0], b[1] - a[1]
+    return int(round(100.0 * busy / total)) if total > 0 else UINT8_MAX
+
+
+def _memory_mib() -> tuple[int, int]:
+    """(used, total) MiB of the computer's RAM (0, 0 where it cannot be read)."""
+    try:
+        info = {}
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                key, _, rest = line.partition(":")
+                info[key] = int(rest.split()[0])
+        total = info["MemTotal"]
+        return (total - info.get("MemAvailable", info.get("MemFree", 0))) // 1024, total // 1024
+    except (OSError, KeyError, ValueError, IndexError):
+        pages = os.sysconf("SC_PHYS_PAGES") if hasattr(os, "sysconf") else 0
+        return 0, int(pages * os.sysconf("SC_PAGE_SIZE") // 2**20) if pages else 0

@@ -127,6 +127,8 @@ class CompanionSession:
         config = config if config is not None else CopilotConfig()
         config = CopilotConfig(**{**config.__dict__, "summary_path": self.summary_path})
         self.copilot = Copilot(self.world, self.link, config)
+        # The settings as MAVLink parameters from now on (link thread answers, the loop applies).
+        self.link.params.publish(self.copilot.param_values(), check=self.copilot.check_param)
 
     def prepare(self) -> None:
         """Load the world, make the copilot and compile the kernels (whatever is still to do) while the

@@ -40,6 +40,7 @@ class Router:
         self.routes: dict[tuple[int, int], set[int]] = {}
         self.stats = {"rx_packets": 0, "rx_bad": 0, "rx_signature_refused": 0, "tx_packets": 0, "forwarded": 0,
                       "ports_dropped": 0}
+        self.refused_types: set[str] = set()     # names of the messages refused for their signature
 
     # -- ports ---------------------------------------------------------------------------------
     def add(self, endpoint) -> None:
@@ -186,7 +187,10 @@ class Router:
         pid = id(port)
         for msg in msgs:
             if msg.get_type() == "BAD_DATA":
-                self.stats["rx_signature_refused" if is_signature_refusal(msg) else "rx_bad"] += 1
+                refused = is_signature_refusal(msg)
+                self.stats["rx_signature_refused" if refused else "rx_bad"] += 1
+                if refused:
+                    self.refused_types.add(self._name_of(msg))
                 continue
             src = (msg.get_srcSystem(), msg.get_srcComponent())
             if src == (self.system, self.component):
@@ -205,6 +209,15 @@ class Router:
             if ts == 0 or (ts == self.system and tc in (0, self.component)):
                 local.append(msg)
         return local
+
+    def _name_of(self, bad_data) -> str:
+        """The message name of a refused MAVLink 2 frame (its id from the header)."""
+        data = bytes(getattr(bad_data, "data", b"") or b"")
+        if len(data) >= 10 and data[0] == 0xFD:
+            cls = self.mod.mavlink_map.get(data[7] | data[8] << 8 | data[9] << 16)
+            if cls is not None:
+                return cls.msgname
+        return "message"
 
     def seen(self, system: int, component: int) -> bool:
         return bool(self.routes.get((system, component)))

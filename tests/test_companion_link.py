@@ -160,6 +160,8 @@ def test_a_planner_fault_keeps_the_heartbeat_and_advises_from_the_last_plan(tmp_
     assert not got[2].flags & 2                                     # planned afresh the next step
     texts = [m.text for m in ap.received if m.get_type() == "STATUSTEXT"]
     assert any("planner fault at k1" in t for t in texts)
+    # A fault is CRITICAL for a ground station (MAV_SEVERITY 2), not a warning.
+    assert [m.severity for m in ap.received if m.get_type() == "STATUSTEXT" and "planner fault" in m.text] == [2]
     beats = [m for m in ap.received if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 191]
     assert 5 in [b.system_status for b in beats]                    # CRITICAL: the fault was announced
     assert beats and beats[-1].system_status == 4                   # ACTIVE again after the good step
