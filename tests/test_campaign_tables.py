@@ -203,3 +203,16 @@ def test_another_configuration_in_the_same_folder_is_one_line_exit_2(capsys, tmp
     assert err[0] == (f"sm2p campaign: error: --out {tmp_path}: holds a campaign of another configuration "
                       f"(particles: 300 there, 200 here); use another --out")
     assert not (tmp_path / "runs.jsonl").exists() or os.path.getsize(tmp_path / "runs.jsonl") == 0
+
+
+def test_bench_overheads_split_a_runs_time_by_hand():
+    from companion.campaign.cli import run_overheads
+
+    # worker w1: ready at 100; run a starts 101 (1 s dispatch), spends 10 s on the worker of which the closed
+    # loop took 9 (planning 6), result received 0.5 s after; run b starts 0.2 s after a finished.
+    recs = [{"key": "a", "worker": "w1", "started_at": 101.0, "finished_at": 111.0, "wall_time_s": 9.0,
+             "planning_s": 6.0},
+            {"key": "b", "worker": "w1", "started_at": 111.2, "finished_at": 115.2, "wall_time_s": 4.0,
+             "planning_s": 3.5}]
+    over = run_overheads(recs, {"a": 111.5, "b": 115.3}, ready_at=100.0)
+    assert over == [pytest.approx((1.0 + 1.0 + 0.5, 3.0)), pytest.approx((0.2 + 0.0 + 0.1, 0.5))]

@@ -144,11 +144,12 @@ def run_campaign(args) -> int:
     return 1 if outcome.errors else 0
 
 
-def run_overheads(records, received: dict, ready_at: float) -> list[float]:
-    """Per run, the wall time beyond its planning: the wait between its worker's previous task (or the
-    graphs' preparation) and its start, its time on the worker beyond planning, and the way back to
-    this process -- Dask's scheduling, serialisation, world and roadmap look-ups, belief updates,
-    the record."""
+def run_overheads(records, received: dict, ready_at: float) -> list[tuple[float, float]]:
+    """Per run, its wall time beyond its planning, in two parts: (the campaign's: the wait between its
+    worker's previous task -- or the graphs' preparation -- and its start, its time on the worker around
+    the closed loop (the world, roadmap and kernels taken from the process's cache, or loaded on a
+    worker's first run), the way back to this process; the closed loop's: the run's own wall time beyond
+    its planning -- belief updates, root moves, the mission SSP, the truth's exact collision checks)."""
     by_worker: dict = {}
     for r in records:
         by_worker.setdefault(r["worker"], []).append(r)
@@ -158,7 +159,8 @@ def run_overheads(records, received: dict, ready_at: float) -> list[float]:
         for r in sorted(rs, key=lambda r: r["started_at"]):
             gap = max(0.0, r["started_at"] - free)
             back = max(0.0, received.get(r["key"], r["finished_at"]) - r["finished_at"])
-            out.append(gap + (r["finished_at"] - r["started_at"] - r["planning_s"]) + back)
+            around = max(0.0, r["finished_at"] - r["started_at"] - r["wall_time_s"])
+            out.append((gap + around + back, max(0.0, r["wall_time_s"] - r["planning_s"])))
             free = r["finished_at"]
     return out
 
@@ -191,8 +193,10 @@ def run_bench(args) -> int:
     line = {"bench": "campaign", "via": plan.settings.via, "guide": plan.settings.guide,
             "budget": records[0]["budget"], "runs": runs, "workers": outcome.workers,
             "runs_per_hour": round(3600.0 * runs / elapsed, 1) if elapsed > 0 else None,
-            "overhead_per_run_s": round(sum(over) / runs, 3),
-            "overhead_max_s": round(max(over), 3),
+            "overhead_per_run_s": round(sum(a + b for a, b in over) / runs, 3),
+            "campaign_overhead_per_run_s": round(sum(a for a, _ in over) / runs, 3),
+            "campaign_overhead_max_s": round(max(a for a, _ in over), 3),
+            "loop_overhead_per_run_s": round(sum(b for _, b in over) / runs, 3),
             "mean_run_wall_s": round(sum(r["wall_time_s"] for r in records) / runs, 2),
             "mean_planning_s": round(planning / runs, 2), "mean_steps": round(sum(r["steps"] for r in records) / runs, 1),
             "elapsed_s": round(elapsed, 1), "cluster_start_s": round(outcome.cluster_s, 1),
