@@ -216,3 +216,18 @@ def test_bench_overheads_split_a_runs_time_by_hand():
              "planning_s": 3.5}]
     over = run_overheads(recs, {"a": 111.5, "b": 115.3}, ready_at=100.0)
     assert over == [pytest.approx((1.0 + 1.0 + 0.5, 3.0)), pytest.approx((0.2 + 0.0 + 0.1, 0.5))]
+
+
+def test_the_terrain_file_binds_the_folder_by_its_content(tmp_path, real_terrain_path, capsys):
+    import hashlib
+
+    from companion.campaign.config import resolve_terrain
+
+    path, sha = resolve_terrain(str(real_terrain_path))
+    assert path == str(real_terrain_path.resolve())
+    assert sha == hashlib.sha256(real_terrain_path.read_bytes()).hexdigest()
+    RunStore(tmp_path, Settings(guide="straight", terrain=path, terrain_sha256=sha)).close()
+    code = main(["campaign", "--guide", "straight", "--graphs", "1", "--out", str(tmp_path)])   # the embedded one
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1
+    assert f"terrain: {path!r} there, None here" in err
