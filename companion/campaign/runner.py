@@ -4,7 +4,8 @@ By default a `LocalCluster` with one single-threaded worker process per core (`-
 `--scheduler ADDRESS` submits to a running cluster instead (`dask scheduler`, and on each machine
 `dask worker ADDRESS --nthreads 1`). Each graph first gets a `prepare` task (its roadmap taken from the
 cache or built, once, on a worker); the first one also compiles the planner's kernels, and every other
-task waits for it, so that numba compiles once and the other processes load its cache. Each run is one
+task waits for it, so that numba compiles once and the other processes load its cache; then each worker
+loads the first graph's world, roadmap and kernels before its first run. Each run is one
 task. A worker lost mid-run (killed, crashed, its machine gone) is Dask's to handle: the scheduler
 gives the task to another worker (up to `distributed.scheduler.allowed-failures` times), so the loss
 costs that run's time only. Results are taken as they complete and written to the store at once;
@@ -104,6 +105,14 @@ def run(plan: Plan, store: RunStore, progress: bool = True, log=print) -> Outcom
                                             warm=first is None, after=first,
                                             key=f"prepare-s{spec.scenario}-g{spec.graph}-{tag}", pure=False)
                 first = first or prepares[g]
+        # Every other worker loads the first graph's world, roadmap and kernels before its first run (a
+        # task pinned to it, ahead of the runs): the loading is then the campaign's start, not a run's time.
+        # Nothing waits for these: a worker lost before its turn leaves its task unassigned.
+        s0, g0 = todo[0].scenario, todo[0].graph
+        preloads = [client.submit(flights.prepare, s0, g0, todo[0].settings, warm=True, after=first,
+                                  workers=[addr], allow_other_workers=False, priority=1,
+                                  key=f"preload-{i}-{tag}", pure=False)
+                    for i, addr in enumerate(client.scheduler_info().get("workers", {}))]
         # Priority in the plan's order (run seed outermost): an interrupted campaign has whole cells.
         futures = {client.submit(flights.fly, spec, prepares[(spec.scenario, spec.graph)], priority=-i,
                                  key=f"run-{spec.key}-{tag}", pure=False): spec for i, spec in enumerate(todo)}
@@ -135,7 +144,7 @@ def run(plan: Plan, store: RunStore, progress: bool = True, log=print) -> Outcom
                 fut.release()
         finally:
             bar.close()
-        for g, f in prepares.items():
+        for f in [*prepares.values(), *preloads]:
             if f.status == "finished":
                 out.prepared.append(f.result())
         out.runs_s = time.perf_counter() - t0 - out.cluster_s
