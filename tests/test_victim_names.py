@@ -41,6 +41,7 @@ def test_the_advice_and_the_summary_name_the_victim_as_the_ground_station_does(t
         try:
             ap.ready()                          # scenario 3's step-0 victim: "Victim #2", item 0
             advice = ap.fly_straight(2)
+            ap.pump(1.0)                        # the advice's STATUSTEXT follows it
             texts = [m.text for m in ap.received if m.get_type() == "STATUSTEXT"]
         finally:
             ap.close()
@@ -63,6 +64,7 @@ def test_a_plain_upload_is_named_by_item_number(tmp_path):
             ap.upload_mission([(v.lat, v.lon, v.elevation)])
             ap.wait("HEARTBEAT", where=lambda m: m.get_srcComponent() == 191)
             advice = ap.fly_straight(1)
+            ap.pump(1.0)
             texts = [m.text for m in ap.received if m.get_type() == "STATUSTEXT"]
         finally:
             ap.close()
