@@ -116,10 +116,16 @@ def test_mavproxy_param_module_and_the_sm2p_module(tmp_path):
                  (re.match(r"^(SM2P_\w+)\s+(\S+)", line) for line in
                   _settle(mavproxy, mark, lambda ls: sum(1 for x in ls if x.startswith("SM2P_")) >= 9))
                  if m}
-        mark = len(mavproxy.lines)
-        mavproxy.cmd("sm2p status")
-        status = _settle(mavproxy, mark, lambda ls: any(x.startswith("SM2P belief") for x in ls)
-                         and any(x.startswith("SM2P computer") for x in ls))
+        # ONBOARD_COMPUTER_STATUS comes every 10 s (the first a second after start, possibly before
+        # the module was loaded): ask again until the module has heard one.
+        deadline = time.monotonic() + 30.0
+        while True:
+            mark = len(mavproxy.lines)
+            mavproxy.cmd("sm2p status")
+            status = _settle(mavproxy, mark, lambda ls: any(x.startswith("SM2P belief") for x in ls))
+            if any(x.startswith("SM2P computer") for x in status) or time.monotonic() > deadline:
+                break
+            time.sleep(2.0)
     finally:
         if mavproxy is not None:
             mavproxy.close()
