@@ -116,12 +116,10 @@ def make_report(tlog: str | Path, out_dir: str | Path | None = None, scenario: s
         report.missing.insert(0, "not an SM2P flight (no SM2P SITL, companion or advice in the log): only the "
                                  "positions the autopilot reported can be drawn")
     stem = _stem(tlog) if not tlog.name.endswith("-companion.tlog") else tlog.name[:-5]
-    if not pictures:
-        pass
-    elif name is None:
+    if pictures and name is None:
         report.missing.insert(0, "no scenario could be told from the log (and no --scenario): no map, no terrain "
                                  "below, no pictures")
-    else:
+    elif pictures:
         if world is None:
             world = load_world(name, terrain=terrain)
         for key, build in (("flight", map_figure), ("timeline", timeline_figure)):
