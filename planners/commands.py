@@ -34,6 +34,48 @@ def run_bench_abt(args) -> int:
     return 0
 
 
+def run_bench_pomdp(args) -> int:
+    from pathlib import Path
+
+    from planners.benchmarks.pomdp_bench import PomdpBenchOptions, run_pomdp_bench
+
+    options = PomdpBenchOptions(problems=tuple(dict.fromkeys(args.problem)), runs=args.runs,
+                                seconds_per_step=args.seconds_per_step, max_steps=args.max_steps,
+                                seed=args.seed, workers=args.workers, planners=tuple(dict.fromkeys(args.planners)),
+                                out=Path(args.out) if args.out else None)
+    for line in run_pomdp_bench(options):
+        print(json.dumps(line), flush=True)
+    return 0
+
+
+def _register_bench_pomdp(bench) -> None:
+    from planners.benchmarks.suite import PROBLEMS
+
+    p = bench.add_parser("pomdp", help="ABT (and pomdp-py POMCP) on RockSample(7,8), RockSample(11,11), Tag")
+    p.add_argument("--problem", action="append", choices=sorted(PROBLEMS), required=True,
+                   help="problem to run (repeat the flag for several); one JSON line each")
+    p.add_argument("--runs", type=_positive_int(), default=50, help="episodes per planner (default 50)")
+    p.add_argument("--seconds-per-step", type=_positive_float(), default=1.0,
+                   help="planning time per real step, every planner (default 1.0)")
+    p.add_argument("--max-steps", type=_positive_int(), default=90,
+                   help="cap on real steps per episode (default 90)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the true start states (default 0)")
+    p.add_argument("--workers", type=_positive_int(), default=2, help="worker processes (default 2)")
+    p.add_argument("--planners", type=_planner_list, default=("abt", "pomcp"),
+                   help="comma-separated planners among abt,pomcp (default abt,pomcp)")
+    p.add_argument("--out", default=None,
+                   help="folder for runs.jsonl: runs are appended as they finish and skipped on a restart")
+    p.set_defaults(func=run_bench_pomdp)
+
+
+def _planner_list(text: str) -> tuple[str, ...]:
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    bad = [n for n in names if n not in ("abt", "pomcp")]
+    if not names or bad:
+        raise argparse.ArgumentTypeError(f"expected planners among abt,pomcp, got {text!r}")
+    return names
+
+
 def register(subparsers, bench) -> None:
     from planners.roadmap.cli import register as register_roadmap
 
@@ -50,3 +92,4 @@ def register(subparsers, bench) -> None:
                    help="cap on real steps per episode (default 50)")
     p.add_argument("--seed", type=int, default=0, help="seed of the true states and planners (default 0)")
     p.set_defaults(func=run_bench_abt)
+    _register_bench_pomdp(bench)

@@ -21,8 +21,9 @@ class ABTConfig:
     # "robust": as "max" but V(child) is the Q-hat of the child's most visited action.
     backup: Literal["max", "robust", "mean"] = "mean"
     # Leaf value: "auto" = rollout if the problem has `rollout_policy`, else heuristic if it has
-    # `heuristic_value`, else 0.
-    leaf_value: Literal["auto", "rollout", "heuristic", "zero"] = "auto"
+    # `heuristic_value`, else 0. "mdp": V* of the fully observed MDP (planners/abt/mdp.py, TAPIR's
+    # exactMdp), for problems that enumerate their states.
+    leaf_value: Literal["auto", "rollout", "heuristic", "mdp", "zero"] = "auto"
     # Rollout copies per leaf: >1 lowers the variance of one leaf estimate at K times the steps.
     rollouts_per_leaf: int = 1
     # Episodes sampled in lockstep: one batched model call per depth serves all of them, and their

@@ -62,6 +62,13 @@ class ABTPlanner:
             if has_hook(self.problem, "heuristic_value"):
                 return "heuristic"
             return "zero"
+        if mode == "mdp":
+            from planners.abt.mdp import cached_mdp, supports_mdp
+
+            if not supports_mdp(self.problem):
+                raise ValueError("leaf_value='mdp' needs problem.enumerate_states and problem.state_index")
+            self._mdp = cached_mdp(self.problem)
+            return mode
         hook = {"rollout": "rollout_policy", "heuristic": "heuristic_value"}.get(mode)
         if hook is not None and not has_hook(self.problem, hook):
             raise ValueError(f"leaf_value={mode!r} needs problem.{hook}")
@@ -185,6 +192,8 @@ class ABTPlanner:
             return values, steps
         if self._leaf_mode == "heuristic":
             return np.asarray(self.problem.heuristic_value(states), dtype=np.float64), 0
+        if self._leaf_mode == "mdp":
+            return self._mdp.value_of(self.problem, states), 0
         return np.zeros(states.shape[0]), 0
 
     def _run_batch(self, m: int, first_action: int | None, report: ImproveReport) -> np.ndarray:

@@ -1,4 +1,5 @@
-"""RockSample(n, k) (Smith & Simmons 2004) as a batched generative POMDP, standard (7, 8) layout.
+"""RockSample(n, k) (Smith & Simmons 2004) as a batched generative POMDP: the standard (7, 8)
+layout by default, `rocksample_11_11()` for the standard (11, 11) one.
 
 State [x, y, rock_mask] (float64; mask bit i set = rock i good; x = size once exited).
 Observation [o] with o in {0 none, 1 good, 2 bad}. The rules are in `rocksample_rules.py`,
@@ -19,7 +20,9 @@ from planners.pomdp.problem import StepResult
 # Smith & Simmons (2004) RockSample(7, 8); the same layout as POMCP's and DESPOT's Init_7_8.
 STANDARD_7_8_ROCKS = ((2, 0), (0, 1), (3, 1), (6, 3), (2, 4), (3, 4), (5, 5), (1, 6))
 STANDARD_7_8_START = (0, 3)
-
+# RockSample(11, 11): the layout of POMCP's and DESPOT's Init_11_11 (RockSample_11_11.pomdpx).
+STANDARD_11_11_ROCKS = ((0, 3), (0, 7), (1, 8), (2, 4), (3, 3), (3, 8), (4, 3), (5, 8), (6, 1), (9, 3), (9, 9))
+STANDARD_11_11_START = (0, 5)
 
 
 def _compile_rules() -> dict:
@@ -213,6 +216,24 @@ class RockSample:
         return _likelihood_batch(next_states, np.asarray(actions, dtype=np.int64), o, self._arrays["rock_x"],
                                  self._arrays["rock_y"], self.half_efficiency_distance)
 
+    # ----- the state space (for solvers that enumerate it, e.g. planners.abt.mdp) -----------
+    @property
+    def num_states(self) -> int:
+        """Non-terminal states: every cell with every rock mask (the exited rover is terminal)."""
+        return self.size * self.size << self.num_rocks
+
+    def enumerate_states(self) -> np.ndarray:
+        """All non-terminal states, row i being the state whose `state_index` is i."""
+        index = np.arange(self.num_states)
+        cell, mask = index >> self.num_rocks, index & ((1 << self.num_rocks) - 1)
+        return np.column_stack([cell % self.size, cell // self.size, mask]).astype(np.float64)
+
+    def state_index(self, states: np.ndarray) -> np.ndarray:
+        """Row of each state in `enumerate_states`, -1 for the terminal (exited) ones."""
+        x, y, mask = (states[:, j].astype(np.int64) for j in range(3))
+        index = ((y * self.size + x) << self.num_rocks) + mask
+        return np.where(x >= self.size, -1, index)
+
     # ----- model change ----------------------------------------------------------------------
     def with_change(self, change: RockSampleChange) -> "RockSample":
         cells = tuple(sorted(set(self.blocked_cells) | set(change.cells)))
@@ -226,3 +247,7 @@ class RockSample:
     # ----- helpers for tests and the bench ---------------------------------------------------
     def true_initial_state(self, rng: np.random.Generator) -> np.ndarray:
         return self.sample_initial_states(1, rng)[0]
+
+
+def rocksample_11_11() -> RockSample:
+    return RockSample(size=11, rocks=STANDARD_11_11_ROCKS, start=STANDARD_11_11_START)

@@ -1,0 +1,71 @@
+"""The standard problems of `sm2p bench pomdp`: how to build each, how ABT and POMCP are set up on
+it, and the published figures it is compared with (all at discount 0.95, 1 s a step)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from planners.abt import ABTConfig
+
+
+@dataclass(frozen=True)
+class PublishedFigure:
+    planner: str
+    value: float
+    source: str
+    approximate: bool = False  # "about": the figure as the issue quotes it, rounded
+
+
+@dataclass(frozen=True)
+class ProblemSpec:
+    name: str                 # the --problem value
+    title: str
+    make: Callable[[], Any]
+    abt: ABTConfig
+    exploration: float        # POMCP's UCB constant
+    max_depth: int            # POMCP's simulation depth
+    particles: int            # initial belief size, both planners
+    target: float             # the issue's target for ABT's mean discounted return
+    published: tuple[PublishedFigure, ...]
+
+
+def _rocksample_7_8():
+    from planners.benchmarks.rocksample import RockSample
+
+    return RockSample()
+
+
+def _rocksample_11_11():
+    from planners.benchmarks.rocksample import rocksample_11_11
+
+    return rocksample_11_11()
+
+
+def _tag():
+    from planners.benchmarks.tag import Tag
+
+    return Tag()
+
+
+# The figures as issue 14 quotes them (values only: the papers' intervals are not restated here).
+SILVER = "Silver & Veness, NIPS 2010 (POMCP)"
+YE = "Ye, Somani, Hsu & Lee, JAIR 2017 (DESPOT)"
+
+PROBLEMS: dict[str, ProblemSpec] = {
+    "rocksample-7-8": ProblemSpec(
+        "rocksample-7-8", "RockSample(7,8)", _rocksample_7_8,
+        ABTConfig(exploration=4.0, max_depth=60, leaf_value="mdp"),
+        exploration=4.0, max_depth=60, particles=1000, target=21.0,
+        published=(PublishedFigure("POMCP", 20.71, SILVER), PublishedFigure("R-DESPOT", 20.9, YE, True),
+                   PublishedFigure("SARSOP (offline)", 21.39, YE))),
+    "rocksample-11-11": ProblemSpec(
+        "rocksample-11-11", "RockSample(11,11)", _rocksample_11_11,
+        ABTConfig(exploration=4.0, max_depth=80, leaf_value="mdp"),
+        exploration=4.0, max_depth=80, particles=1000, target=21.0,
+        published=(PublishedFigure("POMCP", 20.01, SILVER), PublishedFigure("R-DESPOT", 21.8, YE, True))),
+    "tag": ProblemSpec(
+        "tag", "Tag", _tag,
+        ABTConfig(exploration=10.0, max_depth=60, leaf_value="mdp"),
+        exploration=10.0, max_depth=60, particles=1000, target=-6.5,
+        published=(PublishedFigure("POMCP", -7.1, YE, True), PublishedFigure("R-DESPOT", -6.3, YE, True))),
+}
