@@ -23,7 +23,11 @@ class ABTConfig:
     # Leaf value: "auto" = rollout if the problem has `rollout_policy`, else heuristic if it has
     # `heuristic_value`, else 0. "mdp": V* of the fully observed MDP (planners/abt/mdp.py, TAPIR's
     # exactMdp), for problems that enumerate their states.
-    leaf_value: Literal["auto", "rollout", "heuristic", "mdp", "zero"] = "auto"
+    # "hypothesis": the return of the MDP's greedy policy for a sample of the leaf's belief
+    # (planners/abt/hypothesis.py), a lower bound that values information; its belief sample
+    # comes from `hypothesis_slots` states kept per node.
+    leaf_value: Literal["auto", "rollout", "heuristic", "mdp", "hypothesis", "zero"] = "auto"
+    hypothesis_slots: int = 8
     # Rollout copies per leaf: >1 lowers the variance of one leaf estimate at K times the steps.
     rollouts_per_leaf: int = 1
     # Episodes sampled in lockstep: one batched model call per depth serves all of them, and their

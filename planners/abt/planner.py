@@ -62,12 +62,13 @@ class ABTPlanner:
             if has_hook(self.problem, "heuristic_value"):
                 return "heuristic"
             return "zero"
-        if mode == "mdp":
+        if mode in ("mdp", "hypothesis"):
             from planners.abt.mdp import cached_mdp, supports_mdp
 
             if not supports_mdp(self.problem):
-                raise ValueError("leaf_value='mdp' needs problem.enumerate_states and problem.state_index")
+                raise ValueError(f"leaf_value={mode!r} needs problem.enumerate_states and problem.state_index")
             self._mdp = cached_mdp(self.problem)
+            self._greedy = np.argmax(self._mdp.q, axis=1)
             return mode
         hook = {"rollout": "rollout_policy", "heuristic": "heuristic_value"}.get(mode)
         if hook is not None and not has_hook(self.problem, hook):
@@ -85,7 +86,9 @@ class ABTPlanner:
     def reset_root(self, particles: np.ndarray, terminal: np.ndarray | None = None) -> None:
         """Discard the tree and plan from `particles` (e.g. an external particle filter's belief)."""
         particles = np.ascontiguousarray(particles, dtype=np.float64).reshape(-1, self.problem.state_dim)
-        self.tree = BeliefTree(self.problem.num_actions, self.problem.observation_dim)
+        slots = self.config.hypothesis_slots if self._leaf_mode == "hypothesis" else 0
+        self.tree = BeliefTree(self.problem.num_actions, self.problem.observation_dim,
+                               particle_slots=slots, state_dim=self.problem.state_dim)
         self.store = EpisodeStore(self.problem.state_dim)
         self.index = self._new_index()
         self._set_root_belief(particles, terminal)
@@ -192,9 +195,20 @@ class ABTPlanner:
             return values, steps
         if self._leaf_mode == "heuristic":
             return np.asarray(self.problem.heuristic_value(states), dtype=np.float64), 0
-        if self._leaf_mode == "mdp":
+        if self._leaf_mode in ("mdp", "hypothesis"):  # hypothesis leaves go through _hypothesis_values
             return self._mdp.value_of(self.problem, states), 0
         return np.zeros(states.shape[0]), 0
+
+    def _hypothesis_values(self, st, nd, ac, rows, last) -> tuple[np.ndarray, int]:
+        """Leaf values of the "hypothesis" mode (see planners/abt/hypothesis.py)."""
+        from planners.abt.hypothesis import draw_hypotheses, hypothesis_rollouts
+
+        own = st[rows, last]
+        hypotheses, _ = draw_hypotheses(self.problem, self.tree, nd[rows, last - 1], ac[rows, last - 1],
+                                        nd[rows, last], own, self.rng)
+        values, steps = hypothesis_rollouts(self.problem, self._greedy, own, hypotheses,
+                                            self.config.max_depth - last, self.rng)
+        return values, steps + rows.shape[0] * self.tree.particle_slots
 
     def _run_batch(self, m: int, first_action: int | None, report: ImproveReport) -> np.ndarray:
         """Sample `m` episodes in lockstep from the root; returns their tree depths."""
@@ -210,7 +224,10 @@ class ABTPlanner:
         rows = np.flatnonzero(leaf)
         if rows.shape[0]:
             last = lengths[rows] - 1
-            values, steps = self._leaf_values(st[rows, last], self.config.max_depth - last)
+            if self._leaf_mode == "hypothesis":
+                values, steps = self._hypothesis_values(st, nd, ac, rows, last)
+            else:
+                values, steps = self._leaf_values(st[rows, last], self.config.max_depth - last)
             leaf_values[rows] = values
             report.model_steps += steps
             report.rollout_steps += steps
@@ -264,6 +281,10 @@ class ABTPlanner:
 
     def _store_and_backup(self, st, nd, ac, rw, te, lengths, leaf_values) -> np.ndarray:
         ids = self.store.append_scratch(st, nd, ac, rw, te, lengths)
+        if self.tree.particle_slots:
+            from planners.abt.hypothesis import fill_samples
+
+            fill_samples(nd, st, lengths, self.tree.sample_states, self.tree.sample_count)
         self._backup(ids, leaf_values, 1)
         return ids
 

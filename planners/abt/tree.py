@@ -15,9 +15,16 @@ from numba import njit
 
 
 class BeliefTree:
-    def __init__(self, num_actions: int, observation_dim: int, capacity: int = 1024) -> None:
+    def __init__(self, num_actions: int, observation_dim: int, capacity: int = 1024,
+                 particle_slots: int = 0, state_dim: int = 0) -> None:
         self.num_actions = num_actions
         self.observation_dim = observation_dim
+        # Optional per-node sample of the node's particles: the first `particle_slots` states of
+        # episodes through the node. UCB's choices depend on the tree only, never on the hidden
+        # state, so these are independent draws from the node's belief (used by the "hypothesis"
+        # leaf value). 0 = not kept.
+        self.particle_slots = particle_slots
+        self.state_dim = state_dim
         self.size = 0
         self._alloc(capacity)
         self.root = self.add_node(-1, -1, np.zeros(observation_dim))
@@ -37,11 +44,14 @@ class BeliefTree:
         self.n_terminal = np.zeros(capacity, dtype=np.int64)
         self.leaf_sum = np.zeros(capacity)
         self.value = np.zeros(capacity)
+        self.sample_states = np.zeros((capacity if self.particle_slots else 0, self.particle_slots, self.state_dim))
+        self.sample_count = np.zeros(capacity if self.particle_slots else 0, dtype=np.int64)
         self.capacity = capacity
 
     def _arrays(self):
-        return (self.q_sum, self.q_count, self.parent, self.parent_action, self.depth, self.obs_rep,
-                self.n_particles, self.n_terminal, self.leaf_sum, self.value)
+        arrays = (self.q_sum, self.q_count, self.parent, self.parent_action, self.depth, self.obs_rep,
+                  self.n_particles, self.n_terminal, self.leaf_sum, self.value)
+        return arrays + ((self.sample_states, self.sample_count) if self.particle_slots else ())
 
     def _grow(self, needed: int) -> None:
         capacity = self.capacity

@@ -1,0 +1,71 @@
+"""The "hypothesis" leaf value: the return of acting as if a sample of the leaf's belief were true.
+
+At a leaf, a hypothesis h is drawn from the belief of the leaf node (a particle stored at its
+parent, advanced by the leaf's action and kept only if it gives the leaf's observation), and the
+episode's own state s is rolled out under the MDP's greedy policy *for h*: a = argmax Q*(h, .),
+both s and h stepped with a, the rewards of s counted. That policy does not look at s, so its
+return estimates the value of a real (belief-only) policy: a lower bound on the leaf's value that
+grows as the belief sharpens (RockSample: a rock is sampled because h says it is good, and pays
+-10 when s disagrees, unless a check in the tree above made the two agree). The MDP's V*(s)
+itself (the "mdp" leaf value) credits every leaf with knowing the hidden state, so checking never
+pays below the tree; this is the posterior-sampling counterpart of DESPOT's belief-mode default
+policy. Without a usable hypothesis (no stored particle gives the observation), h = s.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def fill_samples(nd, st, lengths, sample_states, sample_count):
+    """Store the states of new episodes at their nodes while a node has free slots."""
+    slots = sample_states.shape[1]
+    for m in range(lengths.shape[0]):
+        for j in range(lengths[m]):
+            node = nd[m, j]
+            k = sample_count[node]
+            if k < slots:
+                sample_states[node, k] = st[m, j]
+                sample_count[node] = k + 1
+
+
+def draw_hypotheses(problem: Any, tree: Any, parents: np.ndarray, actions: np.ndarray, leaves: np.ndarray,
+                    own: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """One hypothesis per leaf: (states [L, d], found [L]); `own` where none matched."""
+    count, slots, d = parents.shape[0], tree.particle_slots, tree.state_dim
+    candidates = tree.sample_states[parents].reshape(count * slots, d)
+    nxt, obs, _, terminal = problem.step(candidates, np.repeat(actions, slots), rng)
+    wanted = np.repeat(tree.obs_rep[leaves], slots, axis=0)
+    usable = (np.arange(slots)[None, :] < tree.sample_count[parents][:, None]).reshape(-1)
+    ok = (usable & ~terminal & np.all(obs == wanted, axis=1)).reshape(count, slots)
+    keys = np.where(ok, rng.random((count, slots)), -1.0)  # a random matching slot per leaf
+    pick = np.argmax(keys, axis=1)
+    found = ok[np.arange(count), pick]
+    chosen = nxt.reshape(count, slots, d)[np.arange(count), pick]
+    return np.where(found[:, None], chosen, own), found
+
+
+def hypothesis_rollouts(problem: Any, greedy: np.ndarray, states: np.ndarray, hypotheses: np.ndarray,
+                        max_steps: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, int]:
+    """Discounted return of s under the greedy MDP policy of h (`greedy[state_index(h)]`), per row,
+    for at most max_steps[i] steps; a rollout also stops when h ends (its policy has no action)."""
+    n = states.shape[0]
+    values = np.zeros(n)
+    alive = np.flatnonzero(max_steps > 0)
+    s, h = states[alive], hypotheses[alive]
+    weight, gamma, steps, depth = 1.0, problem.discount, 0, 0
+    while alive.shape[0]:
+        index = np.asarray(problem.state_index(h), dtype=np.int64)
+        actions = greedy[np.maximum(index, 0)]
+        both = problem.step(np.concatenate([s, h]), np.concatenate([actions, actions]), rng)
+        k = alive.shape[0]
+        values[alive] += weight * both.rewards[:k]
+        steps += 2 * k  # s and h: both are model steps
+        depth += 1
+        keep = ~both.terminal[:k] & ~both.terminal[k:] & (max_steps[alive] > depth)
+        alive, s, h = alive[keep], both.next_states[:k][keep], both.next_states[k:][keep]
+        weight *= gamma
+    return values, steps
