@@ -89,7 +89,7 @@ def test_a_true_hypothesis_rollout_returns_v_star():
     states = RS.sample_initial_states(300, rng)
     states[:, 0], states[:, 1] = rng.integers(0, 7, 300), rng.integers(0, 7, 300)
     greedy = np.argmax(RS_MDP.q, axis=1)
-    values, steps = hypothesis_rollouts(RS, greedy, states, states.copy(), np.full(300, 200), rng)
+    values, steps = hypothesis_rollouts(RS, RS_MDP, greedy, states, states.copy(), np.full(300, 200), rng)
     assert steps > 300
     assert np.allclose(values, RS_MDP.value_of(RS, states), atol=1e-5)
 
@@ -99,7 +99,7 @@ def test_a_wrong_hypothesis_pays_for_the_bad_rock():
     # hypothesis's plan, sample then 5 steps east out, earns the state -10 + 10 * gamma^5.
     greedy = np.argmax(RS_MDP.q, axis=1)
     s, h = np.array([[2.0, 0.0, 0.0]]), np.array([[2.0, 0.0, 1.0]])
-    values, _ = hypothesis_rollouts(RS, greedy, s, h, np.array([50]), np.random.default_rng(4))
+    values, _ = hypothesis_rollouts(RS, RS_MDP, greedy, s, h, np.array([50]), np.random.default_rng(4))
     assert np.isclose(values[0], -10 + 10 * G ** 5)
 
 

@@ -48,24 +48,49 @@ def draw_hypotheses(problem: Any, tree: Any, parents: np.ndarray, actions: np.nd
     return np.where(found[:, None], chosen, own), found
 
 
-def hypothesis_rollouts(problem: Any, greedy: np.ndarray, states: np.ndarray, hypotheses: np.ndarray,
+@njit(cache=True)
+def _sample_next(pair, u, ptr, nxt, prob):
+    total = 0.0
+    last = ptr[pair + 1] - 1
+    for e in range(ptr[pair], last):
+        total += prob[e]
+        if u < total:
+            return nxt[e]
+    return nxt[last]
+
+
+@njit(cache=True)
+def _rollouts(s_index, h_index, max_steps, u, ptr, nxt, prob, reward, greedy, num_actions, discount):
+    """Both chains on the learnt model, over state indices (-1 = terminal)."""
+    n = s_index.shape[0]
+    values = np.zeros(n)
+    steps = 0
+    for i in range(n):
+        s, h, w = s_index[i], h_index[i], 1.0
+        for t in range(max_steps[i]):
+            if s < 0 or h < 0:
+                break
+            a = greedy[h]
+            pair_s, pair_h = s * num_actions + a, h * num_actions + a
+            values[i] += w * reward[pair_s]
+            s = _sample_next(pair_s, u[i, 2 * t], ptr, nxt, prob)
+            h = _sample_next(pair_h, u[i, 2 * t + 1], ptr, nxt, prob)
+            steps += 2  # s and h: both are model steps
+            w *= discount
+    return values, steps
+
+
+def hypothesis_rollouts(problem: Any, mdp: Any, greedy: np.ndarray, states: np.ndarray, hypotheses: np.ndarray,
                         max_steps: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, int]:
     """Discounted return of s under the greedy MDP policy of h (`greedy[state_index(h)]`), per row,
-    for at most max_steps[i] steps; a rollout also stops when h ends (its policy has no action)."""
-    n = states.shape[0]
-    values = np.zeros(n)
-    alive = np.flatnonzero(max_steps > 0)
-    s, h = states[alive], hypotheses[alive]
-    weight, gamma, steps, depth = 1.0, problem.discount, 0, 0
-    while alive.shape[0]:
-        index = np.asarray(problem.state_index(h), dtype=np.int64)
-        actions = greedy[np.maximum(index, 0)]
-        both = problem.step(np.concatenate([s, h]), np.concatenate([actions, actions]), rng)
-        k = alive.shape[0]
-        values[alive] += weight * both.rewards[:k]
-        steps += 2 * k  # s and h: both are model steps
-        depth += 1
-        keep = ~both.terminal[:k] & ~both.terminal[k:] & (max_steps[alive] > depth)
-        alive, s, h = alive[keep], both.next_states[:k][keep], both.next_states[k:][keep]
-        weight *= gamma
-    return values, steps
+    for at most max_steps[i] steps; a rollout also stops when h ends (its policy has no action).
+    Runs compiled on the MDP's learnt model (`mdp.model`): exact where the problem is
+    deterministic, its Monte-Carlo estimate where it is not."""
+    max_steps = np.ascontiguousarray(np.broadcast_to(np.asarray(max_steps, dtype=np.int64), (states.shape[0],)))
+    width = int(max_steps.max()) if states.shape[0] else 0
+    m = mdp.model
+    values, steps = _rollouts(np.asarray(problem.state_index(states), dtype=np.int64),
+                              np.asarray(problem.state_index(hypotheses), dtype=np.int64), max_steps,
+                              rng.random((states.shape[0], 2 * width)), m.ptr, m.nxt, m.prob, m.reward,
+                              greedy, problem.num_actions, float(problem.discount))
+    return values, int(steps)

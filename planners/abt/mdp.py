@@ -31,6 +31,18 @@ class MDPOptions:
 
 
 @dataclass(frozen=True)
+class TransitionModel:
+    """The learnt model over pairs p = s * A + a: next states nxt[ptr[p]:ptr[p+1]] (-1 terminal)
+    with probabilities prob[...], and the mean reward of the pair. A compiled rollout can run on
+    it over state indices without calling the problem (planners/abt/hypothesis.py does)."""
+
+    ptr: np.ndarray         # int64 [S * A + 1]
+    nxt: np.ndarray         # int64 [nnz]
+    prob: np.ndarray        # float64 [nnz]
+    reward: np.ndarray      # float64 [S * A]
+
+
+@dataclass(frozen=True)
 class MDPSolution:
     values: np.ndarray      # V*[S]
     q: np.ndarray           # Q*[S, A]
@@ -38,6 +50,7 @@ class MDPSolution:
     residual: float
     stochastic_pairs: int
     seconds: float
+    model: TransitionModel
 
     def value_of(self, problem: Any, states: np.ndarray) -> np.ndarray:
         """V*(s) for each row of `states` (0 for terminal states)."""
@@ -190,7 +203,8 @@ def solve_mdp(problem: Any, rng: np.random.Generator, options: MDPOptions | None
     v, q, iterations, residual = _value_iteration(ptr, nxt, prob, reward, num_states, problem.num_actions,
                                                   float(problem.discount), options.tolerance,
                                                   options.max_iterations)
-    return MDPSolution(v, q, int(iterations), float(residual), stochastic, time.perf_counter() - t0)
+    return MDPSolution(v, q, int(iterations), float(residual), stochastic, time.perf_counter() - t0,
+                       TransitionModel(ptr, nxt, prob, reward))
 
 
 _CACHE: dict = {}

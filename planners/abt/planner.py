@@ -206,7 +206,7 @@ class ABTPlanner:
         own = st[rows, last]
         hypotheses, _ = draw_hypotheses(self.problem, self.tree, nd[rows, last - 1], ac[rows, last - 1],
                                         nd[rows, last], own, self.rng)
-        values, steps = hypothesis_rollouts(self.problem, self._greedy, own, hypotheses,
+        values, steps = hypothesis_rollouts(self.problem, self._mdp, self._greedy, own, hypotheses,
                                             self.config.max_depth - last, self.rng)
         return values, steps + rows.shape[0] * self.tree.particle_slots
 
