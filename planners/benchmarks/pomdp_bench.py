@@ -110,6 +110,8 @@ def planner_summary(records: list[RunRecord]) -> dict:
         "steps_mean": round(float(np.mean([r.steps for r in records])), 2),
         "terminated": sum(r.terminated for r in records),
         "planning_s_per_step": round(seconds / max(1, sum(r.steps for r in records)), 3),
+        # the 1-minute load average over this planner's runs (start and end of each)
+        "load1_mean": round(float(np.mean([x for r in records for x in (r.load_before, r.load_after)])), 2),
     }
 
 
