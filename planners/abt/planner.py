@@ -203,12 +203,14 @@ class ABTPlanner:
         """Leaf values of the "hypothesis" mode (see planners/abt/hypothesis.py)."""
         from planners.abt.hypothesis import draw_hypotheses, hypothesis_rollouts
 
+        k = self.config.rollouts_per_leaf  # k hypotheses per leaf, averaged: a less noisy lower bound
+        rows, last = np.repeat(rows, k), np.repeat(last, k)
         own = st[rows, last]
         hypotheses, _ = draw_hypotheses(self.problem, self.tree, nd[rows, last - 1], ac[rows, last - 1],
                                         nd[rows, last], own, self.rng)
         values, steps = hypothesis_rollouts(self.problem, self._mdp, self._greedy, own, hypotheses,
                                             self.config.max_depth - last, self.rng)
-        return values, steps + rows.shape[0] * self.tree.particle_slots
+        return values.reshape(-1, k).mean(axis=1), steps + rows.shape[0] * self.tree.particle_slots
 
     def _run_batch(self, m: int, first_action: int | None, report: ImproveReport) -> np.ndarray:
         """Sample `m` episodes in lockstep from the root; returns their tree depths."""
