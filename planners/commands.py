@@ -42,7 +42,7 @@ def run_bench_pomdp(args) -> int:
     options = PomdpBenchOptions(problems=tuple(dict.fromkeys(args.problem)), runs=args.runs,
                                 seconds_per_step=args.seconds_per_step, max_steps=args.max_steps,
                                 seed=args.seed, workers=args.workers, planners=tuple(dict.fromkeys(args.planners)),
-                                out=Path(args.out) if args.out else None)
+                                out=Path(args.out) if args.out else None, pomcp_runs=args.pomcp_runs)
     for line in run_pomdp_bench(options):
         print(json.dumps(line), flush=True)
     return 0
@@ -60,6 +60,9 @@ def _register_bench_pomdp(bench) -> None:
     p.add_argument("--max-steps", type=_positive_int(), default=90,
                    help="cap on real steps per episode (default 90)")
     p.add_argument("--seed", type=int, default=0, help="seed of the true start states (default 0)")
+    p.add_argument("--pomcp-runs", type=_positive_int(), default=None,
+                   help="POMCP's episodes when fewer than --runs (its RockSample episodes often run to "
+                        "--max-steps, so they are the long ones; default: --runs)")
     p.add_argument("--workers", type=_positive_int(), default=2, help="worker processes (default 2)")
     p.add_argument("--planners", type=_planner_list, default=("abt", "pomcp"),
                    help="comma-separated planners among abt,pomcp (default abt,pomcp)")

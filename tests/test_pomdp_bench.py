@@ -22,6 +22,8 @@ def test_abt_and_pomcp_of_a_run_share_the_true_state_and_seeds_differ():
     keys = run_keys(PomdpBenchOptions(problems=("rocksample-7-8",), runs=3, planners=("abt", "pomcp")))
     assert [(k.run, k.planner) for k in keys] == [(0, "abt"), (0, "pomcp"), (1, "abt"), (1, "pomcp"),
                                                   (2, "abt"), (2, "pomcp")]
+    fewer = run_keys(PomdpBenchOptions(problems=("tag",), runs=3, pomcp_runs=1))
+    assert [(k.run, k.planner) for k in fewer] == [(0, "abt"), (0, "pomcp"), (1, "abt"), (2, "abt")]
     problem = PROBLEMS["rocksample-7-8"].make()
     a, _ = true_state(problem, keys[0])
     b, _ = true_state(problem, keys[1])

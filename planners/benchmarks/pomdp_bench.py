@@ -33,12 +33,20 @@ class PomdpBenchOptions:
     workers: int = 2
     planners: tuple[str, ...] = ("abt", "pomcp")
     out: Path | None = None       # DIR: runs.jsonl appended and resumed
+    pomcp_runs: int | None = None  # POMCP's runs when fewer than `runs` (None: `runs`)
+
+
+def runs_of(options: PomdpBenchOptions, planner: str) -> int:
+    if planner == "pomcp" and options.pomcp_runs is not None:
+        return min(options.runs, options.pomcp_runs)
+    return options.runs
 
 
 def run_keys(options: PomdpBenchOptions) -> list[RunKey]:
     # ABT and POMCP of one run are adjacent, so the two see about the same load.
     return [RunKey(p, planner, k, options.seed, options.seconds_per_step, options.max_steps)
-            for p in options.problems for k in range(options.runs) for planner in options.planners]
+            for p in options.problems for k in range(options.runs) for planner in options.planners
+            if k < runs_of(options, planner)]
 
 
 class RunStore:
