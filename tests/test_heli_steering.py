@@ -137,3 +137,54 @@ def test_at_rest_over_the_zone_but_far_from_its_centre_the_controller_descends(w
     low = state.copy()
     low[0, 2] = ground + 38.0
     assert int(lp.controller_actions(low)[0]) == Action.LAND
+
+
+def landing_problem(world):
+    guide = StraightLineGuide.plan(world, world.start_state, [0], room=1)
+    tn, te, _ = guide.leg.points[-1]
+    probe = np.array([[tn, te, 500.0, 0.0, 0.0, 80.0, 800.0]])
+    lp = HeliPOMDP(world, guide.table(guide.mission_action(probe)), landing_zone_id=guide.leg.zone_id)
+    return lp, guide, tn, te
+
+
+def test_the_approach_flies_its_last_two_hops_at_20_mps_and_stops_at_the_touchdown_point(world):
+    """Deterministic, facing the touchdown point 2 km out at 60 m/s: braking 60 -> 40 -> 20 flies
+    300 + 200 m and is planned to end two hops (2 x 100 m) short, so the steps at 200 m and at 100 m
+    from the point fly at 20 m/s, and the last (decelerate) stops on it (hand computation)."""
+    lp, guide, tn, te = landing_problem(world)
+    yaw = np.arctan2(0.0, 1.0)  # heading north, the start 2 km south of the point
+    ground = float(world.terrain.surface(tn - 2000.0, te))
+    s = make_state(tn - 2000.0, te, max(ground, float(world.terrain.surface(tn, te))) + 150.0, yaw, 60.0, 80.0, 800.0)
+    states, actions = fly_deterministic(lp, s, 40)
+    d = np.hypot(states[:, 0] - tn, states[:, 1] - te)
+    v = states[:, SPEED]
+    assert actions[-1] == Action.LAND
+    slow = (d > 50.0) & (d < 250.0)
+    assert slow.sum() >= 2 and np.allclose(v[slow], 20.0)
+    stop = int(np.argmax(v < 0.5))
+    assert d[stop] <= guide.leg.capture_m
+
+
+def test_at_rest_closer_than_a_hop_the_controller_creeps_on_the_noise_and_lands(world):
+    """Stopped 40 m short of the touchdown point and facing it: no controlled move is shorter than a
+    hop (accelerate then decelerate: 100 m), so the controller takes altitude actions, whose speed
+    noise (sigma 2.5 m/s a step, clipped at 0) creeps it forward, and decelerates when this step
+    reaches the point. Flown on the noisy model from 20 seeds it lands in at most 12 steps in most of
+    them; a decelerate there (the old 'hold') never moves at all."""
+    lp, guide, tn, te = landing_problem(world)
+    ground = float(world.terrain.surface(tn, te))
+    s = make_state(tn - 40.0, te, ground + 70.0, 0.0, 0.0, 80.0, 800.0)
+    first = int(lp.controller_actions(s[None, :])[0])
+    assert first in (Action.CLIMB, Action.DESCEND)
+    landed = []
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        x = s[None, :].copy()
+        for k in range(12):
+            a = int(lp.controller_actions(x)[0])
+            if a == Action.LAND:
+                _, _, _, _, out = lp.step_with_outcome(x, np.array([lp.land_index]), rng)
+                landed.append((k, int(out[0]) == OUT_LANDED))
+                break
+            x = lp.model.step(x, a, rng)
+    assert len(landed) >= 15 and all(ok for _, ok in landed)

@@ -32,6 +32,10 @@ class HeliPOMDPConfig:
     # Landing conditions of the land action (paper): height above terrain and forward speed.
     land_max_agl_m: float = 75.0
     land_max_speed_mps: float = 10.0
+    # The decision to land (`HeliPOMDP.land_value`) judges the belief as if it were this much higher
+    # than its particles say: the filter's altitude spread under-states its error when it hovers
+    # (seen: a land at 75.6 m AGL on a belief that put every particle at or below 75 m).
+    land_decision_margin_m: float = 10.0
     # Local map: a square of this side centred on the belief's mean, re-centred every step. A state
     # leaving it ends the episode with the guide's value-to-go of that state (`value_to_go`): the map
     # bounds what one planning step considers, the guide's cost-to-go stands in for the rest.
@@ -64,7 +68,7 @@ class HeliPOMDPConfig:
 # Indices into the packed float array of `SteeringParams.packed` (numba kernels read it).
 (S_DT, S_VMAX, S_ACCEL, S_CLIMB, S_TURN, S_RADIUS, S_CRUISE_CLEAR, S_FINAL_CLEAR, S_FINAL_RADIUS,
  S_LOOKAHEAD, S_SAMPLE, S_HEADING_TOL, S_ALT_TOL, S_SPEED_TOL, S_LAND_AGL, S_LAND_SPEED, S_SAFETY_CLEAR,
- S_STOP_TURN, S_CRUISE_SPEED, S_FINAL_FLOOR, S_FINAL_FLOOR_RADIUS, S_COUNT) = range(22)
+ S_STOP_TURN, S_CRUISE_SPEED, S_FINAL_FLOOR, S_FINAL_FLOOR_RADIUS, S_CREEP, S_SLOW_HOPS, S_COUNT) = range(24)
 
 
 @dataclass(frozen=True)
@@ -97,6 +101,14 @@ class SteeringParams:
     # Landing approach: a heading error above this stops the aircraft to turn on the spot.
     stop_turn_deg: float = 30.0
     cruise_speed_mps: float = 60.0   # used for the cost-to-go estimate (steps) as well
+    # Below this speed the aircraft counts as at rest for turning on the spot and for the final
+    # creep: the control noise alone leaves it at 0-5 m/s after a turn (sigma 0.5 m/s^2 over 5 s),
+    # and a step at 5 m/s drifts 25 m, a quarter of the shortest controlled move (one hop, 100 m).
+    creep_speed_mps: float = 5.0
+    # The landing approach flies its last steps at one hop a step (20 m/s): a heading correction
+    # (a 20-degree step) then misses by at most d sin 10 deg with d a few hundred metres, not the
+    # 100 m of a correction made where braking from 60 m/s must begin (600 m out).
+    slow_approach_hops: int = 2
 
     def packed(self, vehicle: VehicleParams) -> np.ndarray:
         p = np.zeros(S_COUNT)
@@ -121,4 +133,6 @@ class SteeringParams:
         p[S_CRUISE_SPEED] = min(self.cruise_speed_mps, vehicle.v_max)
         p[S_FINAL_FLOOR] = self.final_floor_m
         p[S_FINAL_FLOOR_RADIUS] = self.final_floor_radius_m
+        p[S_CREEP] = self.creep_speed_mps
+        p[S_SLOW_HOPS] = self.slow_approach_hops
         return p

@@ -35,7 +35,7 @@ from planners.heli.kernels import (OUTCOME_NAMES, Q_CAN_LAND, Q_CAPTURE, Q_CEILI
                                    Q_STEP, Q_TAIL, Q_TURN_STEP, Q_VMAX, hit_codes, policy_kernel, rollout_kernel,
                                    step_kernel)
 from planners.pomdp.problem import StepResult
-from scenarios.helicopter import NAVIGATION_ACTIONS, OBS_DIM, STATE_DIM, Action
+from scenarios.helicopter import ALT, NAVIGATION_ACTIONS, OBS_DIM, STATE_DIM, Action
 from scenarios.no_fly import NoFlyZone, ZoneSet
 
 EMPTY_LOCATOR = (0.0, 0.0, 1.0, 1, 1, np.zeros(2, dtype=np.int64), np.zeros(0, dtype=np.int32),
@@ -297,10 +297,12 @@ class HeliPOMDP:
 
     def land_value(self, states: np.ndarray, weights: np.ndarray | None = None) -> float:
         """Q(b, land) of the belief given by `states` (and weights): land is terminal, so this is the
-        expected immediate reward, exactly."""
+        expected immediate reward, exactly -- of the belief raised by `land_decision_margin_m`
+        (HeliPOMDPConfig), a conservative value of the real one."""
         if not self.landing:
             raise ValueError("land_value: this is the navigation problem")
-        states = np.ascontiguousarray(states, dtype=np.float64)
+        states = np.array(states, dtype=np.float64)
+        states[:, ALT] += self.config.land_decision_margin_m
         _, _, rew, _, _ = self.step_with_outcome(states, np.full(states.shape[0], self.land_index),
                                                  np.random.default_rng(0))  # land draws no noise
         w = np.full(states.shape[0], 1.0 / states.shape[0]) if weights is None else weights / np.sum(weights)

@@ -24,10 +24,11 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from planners.heli.config import (S_ACCEL, S_ALT_TOL, S_CLIMB, S_CRUISE_CLEAR, S_CRUISE_SPEED, S_DT,
+from planners.heli.config import (S_ACCEL, S_ALT_TOL, S_CLIMB, S_CREEP, S_CRUISE_CLEAR, S_CRUISE_SPEED, S_DT,
                                   S_FINAL_CLEAR, S_FINAL_FLOOR, S_FINAL_FLOOR_RADIUS, S_FINAL_RADIUS,
                                   S_HEADING_TOL, S_LAND_AGL, S_LAND_SPEED,
-                                  S_LOOKAHEAD, S_SAFETY_CLEAR, S_SAMPLE, S_SPEED_TOL, S_STOP_TURN, S_TURN,
+                                  S_LOOKAHEAD, S_SAFETY_CLEAR, S_SAMPLE, S_SLOW_HOPS, S_SPEED_TOL, S_STOP_TURN,
+                                  S_TURN,
                                   S_VMAX)
 from scenarios.jit import FASTMATH
 from scenarios.lz_locator import _row_at
@@ -94,6 +95,26 @@ def envelope(n, e, h, yaw, step, reach, sample, floor_clear, dh_step, z, zn0, ze
 
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")
+def creep(n, e, h, v, along, alt_err, alt_tol, agl, floor_clear, capture, ch, sh, z, zn0, ze0, zcell, P):
+    """Closer than one hop (the shortest controlled move) and facing the point, at noise-level
+    speed: creep on the control noise. Every action but accelerate/decelerate leaves the speed to
+    the noise (a few metres a step, forward only: the speed is clipped at 0), and the altitude
+    actions keep the height in its band meanwhile; decelerate ends the creep (the step still flies
+    at the old speed) once this step reaches the point."""
+    dt = P[S_DT]
+    dh_step = P[S_CLIMB] * dt
+    if v >= 0.5 and dt * v >= along - capture:
+        return DECELERATE
+    # The ground a creeping step (at most creep speed) may reach, with the floor above it.
+    reach = dt * P[S_CREEP]
+    ahead = max(surface_at(z, zn0, ze0, zcell, n, e),
+                surface_at(z, zn0, ze0, zcell, n + reach * ch, e + reach * sh)) + floor_clear
+    if alt_err > -alt_tol and h - dh_step >= ahead:
+        return DESCEND
+    return CLIMB
+
+
+@njit(cache=True, fastmath=FASTMATH, inline="always")
 def steer_one(n, e, h, yaw, v, tn, te, th, landing, can_land, capture,
               z, zn0, ze0, zcell, lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, P):
     """One action (scenarios.helicopter.Action value) for one state; see the module docstring."""
@@ -114,27 +135,8 @@ def steer_one(n, e, h, yaw, v, tn, te, th, landing, can_land, capture,
             over_zone(lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, n, e):
         return LAND
 
-    # Stopped just outside the touchdown circle but closer than half a hop (100 m at 20 m/s): no
-    # straight hop gets there; hop to a point one hop away from both, then hop in.
     hop = dt * dv
-    if landing and v < 0.5 and capture < d < 0.5 * hop:
-        a = 0.5 * d
-        hh = np.sqrt(max(hop * hop - a * a, 0.0))
-        ux = dn / d
-        uy = de / d
-        mn = n + 0.5 * dn
-        me = e + 0.5 * de
-        pn1, pe1 = mn - hh * uy, me + hh * ux
-        pn2, pe2 = mn + hh * uy, me - hh * ux
-        e1 = abs(wrap(np.arctan2(pe1 - e, pn1 - n) - yaw))
-        e2 = abs(wrap(np.arctan2(pe2 - e, pn2 - n) - yaw))
-        if e1 <= e2:
-            tn, te = pn1, pe1
-        else:
-            tn, te = pn2, pe2
-        dn = tn - n
-        de = te - e
-        d = np.hypot(dn, de)
+    slow = v < P[S_CREEP]  # at rest for turning on the spot: the noise alone leaves 0-5 m/s
     herr = wrap(np.arctan2(de, dn) - yaw) if d > 1e-6 else 0.0
     turn = TURN_RIGHT if herr > 0 else TURN_LEFT
     if landing and d < min(P[S_FINAL_FLOOR_RADIUS], 2.0 * capture + 50.0):
@@ -169,9 +171,13 @@ def steer_one(n, e, h, yaw, v, tn, te, th, landing, can_land, capture,
         # 3. the approach: plan the along-track motion, then check the terrain over that motion only
         # (the aircraft stops at the touchdown point; what lies beyond it does not matter).
         # "There": within the capture radius of the touchdown point, or at rest anywhere over the zone.
-        over_here = not moving and over_zone(lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, n, e)
+        ch = np.cos(yaw)
+        sh = np.sin(yaw)
+        over_here = slow and over_zone(lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, n, e)
         if d <= capture or over_here:
-            if moving:
+            # Over the zone where this step ends (it flies at the old speed): no need to stop first.
+            stays = over_zone(lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, n + dt * v * ch, e + dt * v * sh)
+            if moving and not (over_here and stays):
                 return DECELERATE
             # At rest over the zone (flat by construction) the final floor holds wherever the
             # aircraft stopped: with the safety floor it would hover forever just above 55 m AGL.
@@ -181,17 +187,28 @@ def steer_one(n, e, h, yaw, v, tn, te, th, landing, can_land, capture,
             if alt_err < -alt_tol:
                 return CLIMB
             return DECELERATE  # at rest: holds the state
+        along = d * np.cos(herr)
+        if slow and abs(herr) <= P[S_HEADING_TOL] and along < hop:
+            return creep(n, e, h, v, along, alt_err, alt_tol, agl, floor_clear, capture, ch, sh, z, zn0, ze0, zcell, P)
         plan = HOLD
         if abs(herr) > P[S_STOP_TURN]:
-            plan = DECELERATE if moving else turn
+            plan = turn if slow else DECELERATE
         else:
-            along = d * np.cos(herr)
+            # Faster than one hop a step (20 m/s, give or take the noise): brake so as to reach it
+            # `slow_approach_hops` hops short of the point (config.SteeringParams: the last heading
+            # corrections are made close in).
+            fast = v > 1.5 * dv
+            slack = P[S_SLOW_HOPS] * hop if fast else 0.0
             b_now = brake_distance(v, dt, dv)
-            e_brake = abs(along - b_now)
-            e_hold = abs(along - dt * v - b_now)
-            e_acc = abs(along - dt * v - brake_distance(min(v + dv, vmax), dt, dv))
+            e_brake = abs(along - slack - b_now)
+            e_hold = abs(along - slack - dt * v - b_now)
+            e_acc = abs(along - slack - dt * v - brake_distance(min(v + dv, vmax), dt, dv))
             if moving and e_brake <= e_hold and e_brake <= e_acc:
                 plan = DECELERATE
+                # A heading correction is one step not braking: the slow steps' slack pays for it
+                # as long as the stop would not pass the point.
+                if fast and abs(herr) > P[S_HEADING_TOL] and along - dt * v - b_now >= -0.5 * hop:
+                    plan = HOLD
             elif e_acc < e_hold and e_acc < e_brake and v < vmax - 0.5:
                 plan = ACCELERATE
         if plan == DECELERATE:
