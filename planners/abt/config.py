@@ -28,6 +28,10 @@ class ABTConfig:
     # comes from `hypothesis_slots` states kept per node.
     leaf_value: Literal["auto", "rollout", "heuristic", "mdp", "hypothesis", "zero"] = "auto"
     hypothesis_slots: int = 8
+    # The hypothesis leaf is a lower bound that credits no later sensing, so it pays to sense
+    # everything at once; V* (the "mdp" value) credits knowing everything for free, so sensing
+    # never pays. With "hypothesis", the leaf value is w * hypothesis + (1 - w) * V*.
+    hypothesis_weight: float = 1.0
     # Rollout copies per leaf: >1 lowers the variance of one leaf estimate at K times the steps.
     rollouts_per_leaf: int = 1
     # Episodes sampled in lockstep: one batched model call per depth serves all of them, and their

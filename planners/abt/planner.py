@@ -210,7 +210,11 @@ class ABTPlanner:
                                         nd[rows, last], own, self.rng)
         values, steps = hypothesis_rollouts(self.problem, self._mdp, self._greedy, own, hypotheses,
                                             self.config.max_depth - last, self.rng)
-        return values.reshape(-1, k).mean(axis=1), steps + rows.shape[0] * self.tree.particle_slots
+        values = values.reshape(-1, k).mean(axis=1)
+        w = self.config.hypothesis_weight
+        if w < 1.0:
+            values = w * values + (1.0 - w) * self._mdp.value_of(self.problem, own[::k])
+        return values, steps + rows.shape[0] * self.tree.particle_slots
 
     def _run_batch(self, m: int, first_action: int | None, report: ImproveReport) -> np.ndarray:
         """Sample `m` episodes in lockstep from the root; returns their tree depths."""
