@@ -56,7 +56,7 @@ def _check_common(args) -> None:
         raise UserError(f"--out-dir {out}: not writable")
 
 
-def _copilot_config(args, lockstep: bool, world=None):
+def _copilot_config(args, lockstep: bool, world=None, worker_faults=None):
     from companion.copilot import CopilotConfig
     from planners.belief import BeliefConfig
     from planners.heli.mission import MissionOptions
@@ -68,7 +68,8 @@ def _copilot_config(args, lockstep: bool, world=None):
                               **guide)
     # One seed decides a run: `fly` without --seed gives the SITL the scenario's seed, and the planner the same.
     seed = args.seed if args.seed is not None else (world.scenario.seed if world is not None else 0)
-    return CopilotConfig(planning=planning, lockstep=lockstep, mission_wait_s=args.mission_wait, seed=seed)
+    return CopilotConfig(planning=planning, lockstep=lockstep, mission_wait_s=args.mission_wait, seed=seed,
+                         worker_faults=worker_faults)
 
 
 def _add_planning_args(p) -> None:
@@ -87,11 +88,13 @@ def _add_planning_args(p) -> None:
 
 # ----- sm2p companion ---------------------------------------------------------------------------
 def run_companion(args) -> int:
+    from companion.fault_injection import from_env
     from companion.session import CompanionSession, SessionOptions
     from scenarios.scenario import load_scenario
     from sm2p_dialect.links import parse_endpoint
 
     _check_common(args)
+    worker_faults = from_env()     # the test/bench hook, SM2P_INJECT_WORKER_FAULT (fault_injection.py)
     for url in args.connect or ():
         parse_endpoint(url, "--connect")   # a mistyped URL fails before the world is built
     scenario = load_scenario(args.scenario)
@@ -106,7 +109,7 @@ def run_companion(args) -> int:
 
         world = load_world(scenario, terrain=args.terrain)
         stage("the mission guide")
-        return world, _copilot_config(args, args.lockstep, world)
+        return world, _copilot_config(args, args.lockstep, world, worker_faults)
 
     # The link first: on the link and heartbeating (BOOT) while the world loads and the kernels compile.
     session = CompanionSession(None, options, prepare=prepare, warm="isolated",
@@ -131,11 +134,13 @@ def _short(summary: dict) -> dict:
 
 # ----- sm2p fly ---------------------------------------------------------------------------------
 def run_fly(args) -> int:
+    from companion.fault_injection import from_env
     from companion.session import CompanionSession, SessionOptions
     from scenarios.map_picture import write_map
     from scenarios.world import load_world
 
     _check_common(args)
+    worker_faults = from_env()     # the test/bench hook, SM2P_INJECT_WORKER_FAULT (fault_injection.py)
     for flag, p in (("--pilot-deviation", args.pilot_deviation), ("--pilot-delay", args.pilot_delay)):
         if not 0.0 <= p <= 1.0:
             raise UserError(f"{flag} {p:g}: a probability must be within [0, 1]")
@@ -152,7 +157,7 @@ def run_fly(args) -> int:
     # --signing: a fresh key for this flight, handed to the SITL in its environment (not on its command
     # line, where any user of the machine could read it).
     key_text = secrets.token_hex(32) if args.signing else None
-    copilot = _copilot_config(args, lockstep=not realtime, world=world)
+    copilot = _copilot_config(args, lockstep=not realtime, world=world, worker_faults=worker_faults)
     options = SessionOptions(endpoints=("udpin:127.0.0.1:0",), copilot=copilot,
                              out_dir=out_dir, name=f"{name}-companion",
                              signing_key=load_key(key_text) if key_text else None)
@@ -228,7 +233,16 @@ def _fly_report(tlog: Path, out_dir: Path, args, world) -> str | None:
 def run_bench(args) -> int:
     from companion.bench import main_bench
 
+    if not (math.isfinite(args.flood_rate) and args.flood_rate >= 0):
+        raise UserError(f"--flood-rate {args.flood_rate:g}: messages per second, 0 or more")
+
     return main_bench(args)
+
+
+def run_bench_faults(args) -> int:
+    from companion.bench_faults import main_bench_faults
+
+    return main_bench_faults(args)
 
 
 # ----- sm2p replay ------------------------------------------------------------------------------
@@ -326,8 +340,30 @@ def register(subparsers, bench) -> None:
     b.add_argument("--speedup", type=_positive_float, default=5.0,
                    help="the SITL's pace, simulated seconds per wall second (default 5: a 1 s step window)")
     b.add_argument("--budget", type=_positive_float, default=0.4, help="planning seconds per step (default 0.4)")
-    b.add_argument("--steps", type=positive_int, default=40, help="steps to fly (default 40)")
+    b.add_argument("--steps", type=positive_int, default=60, help="steps to fly (default 60)")
+    b.add_argument("--flood-at", type=positive_int, default=20, metavar="K",
+                   help="the flood starts at step K (default 20)")
+    b.add_argument("--flood-rate", type=float, default=10_000.0, metavar="R",
+                   help="flood messages per second (default 10000; 0: no flood)")
+    b.add_argument("--flood-seconds", type=_positive_float, default=10.0, metavar="S",
+                   help="how long the flood lasts (default 10)")
     b.set_defaults(func=run_bench)
+
+    f = bench.add_parser("faults", help="the fault matrix: the companion against a scripted foreign autopilot, "
+                                        "each fault in turn (heartbeat gaps, missed advice, alive, logs intact)")
+    f.add_argument("--scenario", default="1", help="the mission map: 1, 2, 3 or a scenario .toml (default 1)")
+    f.add_argument("--speedup", type=_positive_float, default=5.0,
+                   help="the autopilot's clock, simulated seconds per wall second (default 5: a 1 s step window)")
+    f.add_argument("--budget", type=_positive_float, default=0.4, help="planning seconds per step (default 0.4)")
+    f.add_argument("--guide", choices=("roadmap", "straight"), default="roadmap",
+                   help="the companion's mission guide (default roadmap, the companion's own default)")
+    f.add_argument("--seed", type=int, default=0, help="the companion's and the autopilot's seed (default 0)")
+    f.add_argument("--recovery", type=positive_int, default=4, metavar="N",
+                   help="quiet epochs after each fault, counted with it (default 4)")
+    f.add_argument("--boot-timeout", type=_positive_float, default=900.0, metavar="S",
+                   help="seconds the companion may take to heartbeat ACTIVE (cold caches compile; default 900)")
+    f.add_argument("--out-dir", default="out", help="where the companion's tlog and summary go (default ./out)")
+    f.set_defaults(func=run_bench_faults)
 
     # The evaluation campaigns (companion/campaign): `sm2p campaign` and `sm2p bench campaign`.
     from companion.campaign.cli import register as register_campaign

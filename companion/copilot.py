@@ -43,7 +43,7 @@ from planners.belief import SIRBelief
 from planners.heli.agent import MissionAgent, MissionStatus
 from planners.heli.approach import ApproachClock
 from planners.heli.mission import MissionOptions
-from planners.heli.online import PlannerThreadError
+from planners.heli.online import PlannerThreadError, WorkerHung
 from scenarios.helicopter import ALT, CEILING, FUEL, SPEED, Action, make_state
 from scenarios.no_fly import ZoneSet
 
@@ -55,6 +55,7 @@ class CopilotConfig:
     mission_wait_s: float = 10.0  # the first advice waits this long (wall) for victims and hospital
     seed: int = 0
     summary_path: Path | None = None   # rewritten after every step (nothing is lost on a kill)
+    worker_faults: object = None       # companion.fault_injection.WorkerFaults: the test/bench hook (None in flight)
 
 
 @dataclass
@@ -106,7 +107,10 @@ class Copilot:
         self.config = config
         self.clock = clock                # wall time live; the log's time in a replay
         self.options = with_roadmap(config.planning, world)
-        self.observer = StepObserver(world.frame, world.scenario.map.bounds())
+        if config.worker_faults is not None:
+            self.options = replace(self.options, online=replace(self.options.online, worker_hook=config.worker_faults))
+        vehicle = world.model.vehicle
+        self.observer = StepObserver(world.frame, world.scenario.map.bounds(), max_step_m=vehicle.v_max * vehicle.dt_s)
         ss = np.random.SeedSequence([config.seed, 191])
         belief_ss, planner_ss, self.rollout_ss = ss.spawn(3)
         self.belief_rng = np.random.default_rng(belief_ss)
@@ -136,6 +140,7 @@ class Copilot:
         self.advice_every = 1               # SM2P_ADV_RATE: the advice in words every N steps
         self._advice_said = None
         self._mission_said = None
+        self._hook_said = False
 
     # ----- the loop -----------------------------------------------------------------------------
     def run(self, should_stop=lambda: False) -> None:
@@ -240,12 +245,19 @@ class Copilot:
     # ----- one step -----------------------------------------------------------------------------
     def _step(self, obs: Observation) -> None:
         k = obs.step
+        if self.config.worker_faults is not None and not self._hook_said:
+            self._hook_said = True      # once: a test hook is announced, never silent
+            self._warn("test hook: worker faults " + ",".join(self.config.worker_faults.report()["faults"]))
         if obs.outside_map:
             self._publish(self._return_to_map(obs))
             self.write_summary()
             return
         try:
-            if self.executing is not None and self.executing[1] == "outside":
+            if obs.relocated and self.belief is not None:
+                # Far from where the filter has it, and the fixes since agree: it is there.
+                self._warn("position jumped and stayed there: the belief restarts at it")
+                self._back_on_map(obs)
+            elif self.executing is not None and self.executing[1] == "outside":
                 self._back_on_map(obs)
             self._finish_previous(obs)
             rebuilt = self._apply_params()
@@ -279,7 +291,11 @@ class Copilot:
         if self.belief is None:
             return
         try:
-            if exc.thread == "belief":
+            if exc.thread == "belief" and isinstance(exc.original, WorkerHung):
+                # The hung thread still holds the old particles and will write them when it wakes:
+                # a new filter object, which it cannot reach.
+                self._replace_belief_at(obs)
+            elif exc.thread == "belief":
                 self._reset_belief_at(obs, speed=obs.ground_speed_mps)
             else:
                 self.belief.update(obs.vector)
@@ -302,7 +318,8 @@ class Copilot:
                       target=(h.north, h.east, h.elevation), target_label=h.name, flags=FLAG_STALE)
 
     def _back_on_map(self, obs: Observation) -> None:
-        """Back from beyond the map: the belief restarts at this observation, the tree is rebuilt."""
+        """Back from beyond the map (or relocated): the belief restarts at this observation, the tree
+        is rebuilt."""
         self.executing = None
         if self.belief is not None:
             self._reset_belief_at(obs, speed=obs.ground_speed_mps)
@@ -373,6 +390,13 @@ class Copilot:
         speed = float(start[SPEED]) if obs.step == 0 else obs.ground_speed_mps
         state = make_state(*obs.vector, speed, fuel, self.ceiling)
         self.belief = SIRBelief.around(self.world.model, state, self.options.belief, self.belief_rng)
+
+    def _replace_belief_at(self, obs: Observation) -> None:
+        """A new belief object around the observation (the old one may still be written by a hung worker)."""
+        state = make_state(*obs.vector, obs.ground_speed_mps, float(self.belief.mean()[FUEL]), self.ceiling)
+        self.belief = SIRBelief.around(self.world.model, state, self.options.belief, self.belief_rng)
+        if self.agent is not None:
+            self.agent.belief = self.belief
 
     def _reset_belief_at(self, obs: Observation, speed: float) -> None:
         mean = self.belief.mean()
@@ -516,6 +540,8 @@ class Copilot:
             # compile it now, on a good step, not in the middle of a fault.
             planner.problem.controller_actions(advice.mean[None, :])
             self._fallback_ready = True
+        if self.config.worker_faults is not None:
+            self.config.worker_faults.arm(obs.step)
         self.agent.begin(decision)
         self.executing = (obs.step, "land" if decision.action == Action.LAND else "tree", decision)
         self.stats.planning_ms.append(round(planning_ms, 1))
@@ -728,7 +754,8 @@ class Copilot:
                 "autopilot": list(self.link.autopilot) if self.link.autopilot else None,
                 "victims": [v.name for v in self.world.victims], "zones": sorted(self.zone_keys.values()),
                 **self._mission_report(),
-                "link": self.link.statistics(), "warnings": s.warnings[-20:], "link_events": self.link.events[-50:]}
+                "link": self.link.statistics(), "warnings": s.warnings[-20:], "link_events": self.link.events[-50:],
+                **({"fault_injection": self.config.worker_faults.report()} if self.config.worker_faults else {})}
 
     def _mission_report(self) -> dict:
         o = self.options

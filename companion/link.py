@@ -9,7 +9,10 @@ and the mission protocol; the decision loop never touches a socket. It
   decision loop makes progress, CRITICAL when it has stalled for `stall_s` or reported a fault --
   the heartbeat never stops while the process lives;
 - asks the autopilot for the telemetry it needs with MAV_CMD_SET_MESSAGE_INTERVAL, re-sent until a
-  COMMAND_ACK answers (the result is kept per message);
+  COMMAND_ACK answers (the result is kept per message), and asks again (with a STATUSTEXT WARNING) when
+  the autopilot's heartbeat comes back after `rerequest_s` without one, or it heartbeats but no position
+  has come for `rerequest_s`: a rebooted autopilot has forgotten the rates it was asked for (ArduPilot
+  and PX4 do not keep them);
 - answers mission, fence and rally uploads (mission_inbox.py) and keeps the cloud ceiling;
 - serves the companion's settings as MAVLink parameters (params.py);
 - sends ONBOARD_COMPUTER_STATUS (CPU load, memory, uptime) every `health_s`;
@@ -71,6 +74,7 @@ class LinkConfig:
     tlog: Path | None = None
     signing_key: bytes | None = None        # MAVLink 2 signing (sm2p_dialect/signing.py)
     health_s: float = 10.0                  # ONBOARD_COMPUTER_STATUS period
+    rerequest_s: float = 2.5                # autopilot silent, or no GLOBAL_POSITION_INT, this long: ask again
 
 
 def is_autopilot_heartbeat(msg) -> bool:
@@ -183,6 +187,9 @@ class CompanionLink:
         self._command_mid: int | None = None
         self._command_tries = 0
         self._next_interval_try = 0.0
+        self._last_position = time.monotonic()   # the autopilot's last GLOBAL_POSITION_INT
+        self._last_autopilot_beat = 0.0
+        self._autopilot_back: float | None = None   # the autopilot heartbeats again after this long a silence
         self._next_heartbeat = 0.0
         self._boot_said: str | None = None   # the boot stage last announced by STATUSTEXT
         self._next_boot_text = 0.0
@@ -302,6 +309,7 @@ class CompanionLink:
                 self._health_status()
                 self._next_health = now + self.config.health_s
             self._warn_refusals(now)
+            self._ask_again_if_silent(now)
             if now >= self._next_interval_try:
                 self._request_intervals()
                 self._next_interval_try = now + self.config.command_retry_s
@@ -407,6 +415,23 @@ class CompanionLink:
                                                           status))
         self.stats["heartbeats"] += 1
 
+    def _ask_again_if_silent(self, now: float) -> None:
+        """The autopilot heartbeats but sends no position: ask for the telemetry again (once every
+        `rerequest_s` at most, and only once the previous requests were answered or given up)."""
+        silent = now - self._last_position
+        back, self._autopilot_back = self._autopilot_back, None
+        if back is None and (silent < self.config.rerequest_s or now - self._last_autopilot_beat > 2.0
+                             or self._command_mid is not None):
+            return
+        self._command_mid = None
+        self.interval_results = {mid: None for mid in self.config.intervals_us}
+        self._next_interval_try = 0.0
+        self._last_position = now              # the next request in rerequest_s at the earliest
+        self.stats["telemetry_rerequests"] = self.stats.get("telemetry_rerequests", 0) + 1
+        self._log("telemetry_rerequested", {"silent_s": round(silent, 1), "autopilot_back": back is not None})
+        what = f"autopilot back after {back:.0f} s" if back is not None else f"no position for {silent:.0f} s"
+        self._statustext_now(SEVERITY_WARNING, f"SM2P: {what}: asking for telemetry again")
+
     def _request_intervals(self) -> None:
         """(Re-)send the one SET_MESSAGE_INTERVAL in flight, or start the next one."""
         if self._command_mid is not None and self._command_tries > self.config.command_retries:
@@ -433,6 +458,7 @@ class CompanionLink:
         if self.config.system is not None and sysid != self.config.system:
             return False
         self.autopilot = (sysid, compid)
+        self._last_position = time.monotonic()    # the telemetry is asked for now: silence counts from here
         self.router.system = sysid
         self.router.mav.srcSystem = sysid
         self._log("latched", {"system": sysid, "autopilot_component": compid})
@@ -444,6 +470,14 @@ class CompanionLink:
             self._latch(msg)
         if self.autopilot is None:
             return
+        if msg.get_srcSystem() == self.autopilot[0] and msg.get_srcComponent() == self.autopilot[1]:
+            if kind == "GLOBAL_POSITION_INT":
+                self._last_position = time.monotonic()
+            elif kind == "HEARTBEAT":
+                now = time.monotonic()
+                if self._last_autopilot_beat and now - self._last_autopilot_beat >= self.config.rerequest_s:
+                    self._autopilot_back = now - self._last_autopilot_beat   # rebooted, or the link was lost
+                self._last_autopilot_beat = now
         if kind == "COMMAND_ACK" and msg.command == MAV_CMD_SET_MESSAGE_INTERVAL:
             if self._command_mid is not None and msg.get_srcSystem() == self.autopilot[0]:
                 self.interval_results[self._command_mid] = int(msg.result)

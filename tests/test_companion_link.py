@@ -109,19 +109,21 @@ def test_bad_telemetry_is_rejected_and_named(tmp_path, w1):
 
 def test_beyond_the_map_the_advice_turns_back_then_planning_resumes(tmp_path, w1):
     """No terrain beyond the mission map: the companion keeps advising, a turn toward the hospital
-    flagged STALE, and plans afresh once the aircraft is back over the map."""
-    n, e, alt, yaw = _start(w1)
-    far_north = w1.frame.to_local(w1.scenario.map.bounds().north + 0.05, 9.40)
+    flagged STALE, and plans afresh once the aircraft is back over the map. (The fixes are a flight's:
+    250 m a step across the northern edge and back; a fix farther than a helicopter flies is refused.)"""
+    edge_n, edge_e = (float(x) for x in w1.frame.to_local(w1.scenario.map.bounds().north, 9.40))
     with running_companion(tmp_path, w1) as (session, port):
         ap = FakeAutopilot(port, w1)
         try:
             ap.ready()
-            ap.fly_straight(2)
-            ap.position(2, float(far_north[0]), float(far_north[1]), 600.0, 0.0)      # heading north, away
+            for k, dn in ((0, -400.0), (1, -150.0)):                              # heading north, inside
+                ap.position(k, edge_n + dn, edge_e, 600.0, 0.0)
+                ap.wait("SM2P_ADVICE", where=lambda m, k=k: m.step == k)
+            ap.position(2, edge_n + 100.0, edge_e, 600.0, 0.0)                      # beyond the edge
             out = ap.wait("SM2P_ADVICE", where=lambda m: m.step == 2)
-            ap.position(3, float(far_north[0]) - 300.0, float(far_north[1]), 600.0, 0.0)
+            ap.position(3, edge_n + 150.0, edge_e, 600.0, math.pi)                  # turning back
             out2 = ap.wait("SM2P_ADVICE", where=lambda m: m.step == 3)
-            ap.position(4, n, e, alt, yaw)                                            # back over the map
+            ap.position(4, edge_n - 100.0, edge_e, 600.0, math.pi)                  # back over the map
             back = ap.wait("SM2P_ADVICE", where=lambda m: m.step == 4)
             ap.pump(0.3)
         finally:

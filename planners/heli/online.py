@@ -23,6 +23,7 @@ from __future__ import annotations
 import threading
 import time
 from dataclasses import dataclass, field, replace
+from typing import Callable
 
 import numpy as np
 
@@ -54,6 +55,18 @@ class OnlineConfig:
     # (ABT then only overrides the mission-guided controller when it finds something clearly better).
     prefer_controller_margin: float = 0.0
     land_check_particles: int = 300   # landing problem: particles for the unbiased "go on" estimate
+    # A worker still running this long after the stop signal (4 times as long after the end of its
+    # time budget) has hung: it is abandoned and reported (WorkerHung) instead of blocking the
+    # decision loop for good. Without a time budget and without a stop, `worker_hang_s` bounds it.
+    worker_grace_s: float = 0.5
+    worker_hang_s: float = 60.0
+    # Test and bench hook (None in flight): called with "belief" or "policy" at the start of that
+    # worker's body, in its thread; companion/fault_injection.py makes one from SM2P_INJECT_WORKER_FAULT.
+    worker_hook: Callable[[str], None] | None = None
+
+
+class WorkerHung(TimeoutError):
+    """A worker thread that did not stop in time (see OnlineConfig.worker_grace_s)."""
 
 
 class PlannerThreadError(RuntimeError):
@@ -102,6 +115,9 @@ class OnlinePlanner:
         self._action: int | None = None
         self._timing = StepTiming()
         self._errors: list[PlannerThreadError] = []
+        self._budget: Budget | None = None
+        self._began = 0.0
+        self.hung_threads: list[threading.Thread] = []   # abandoned workers (they cannot be killed)
         # Steps the belief thread has propagated the filter for the executing action (0 or 1): a step
         # abandoned without its observation (a telemetry gap) has already moved the belief this far.
         self.steps_propagated = 0
@@ -166,11 +182,13 @@ class OnlinePlanner:
         self._timing = StepTiming()
         self._errors = []
         self.steps_propagated = 0
+        self._budget, self._began = budget, time.monotonic()
         env_action = int(self.problem.action_ids[self._action])
+        # Daemon threads: a hung worker is abandoned (_join_workers) and must not keep the process alive.
         belief_thread = threading.Thread(target=self._guarded, args=("belief", self._propagate, env_action),
-                                         name="belief-propagate")
+                                         name="belief-propagate", daemon=True)
         policy_thread = threading.Thread(target=self._guarded, args=("policy", self._improve, self._action, budget),
-                                         name="abt-improve")
+                                         name="abt-improve", daemon=True)
         self._threads = [belief_thread, policy_thread]
         for t in self._threads:
             t.start()
@@ -179,10 +197,33 @@ class OnlinePlanner:
         """A worker thread's body: an exception is kept for the decision loop (and stops the other
         worker early) instead of dying with the thread."""
         try:
+            if self.config.worker_hook is not None:
+                self.config.worker_hook(thread)
             work(*args)
         except BaseException as exc:  # noqa: BLE001 - handed to the decision loop, never lost
             self._errors.append(PlannerThreadError(thread, exc))
             self._stop.set()
+
+    def _join_workers(self, stopping: bool) -> None:
+        """Join the workers, each at most until it should have stopped plus `worker_grace_s`; one still
+        running has hung: it is abandoned (kept in `hung_threads`) and reported as its thread's error."""
+        c, now = self.config, time.monotonic()
+        if stopping:
+            deadline = now + c.worker_grace_s
+        elif self._budget is not None and self._budget.seconds is not None:
+            # lockstep: the autopilot waits for the advice anyway, so a slow last batch is not a hang
+            deadline = max(self._began + self._budget.seconds, now) + 4.0 * c.worker_grace_s
+        else:
+            deadline = now + c.worker_hang_s
+        for t, thread in zip(self._threads, ("belief", "policy")):
+            t.join(max(0.0, deadline - time.monotonic()))
+            if t.is_alive():
+                self._stop.set()
+                self.hung_threads.append(t)
+                late = time.monotonic() - self._began
+                self._errors.append(PlannerThreadError(thread, WorkerHung(f"still running {late:.1f} s after "
+                                                                          f"its action began")))
+        self._threads = []
 
     def _raise_thread_errors(self) -> None:
         if self._errors:
@@ -226,9 +267,7 @@ class OnlinePlanner:
             raise RuntimeError("end() without begin()")
         if stop_now:
             self._stop.set()
-        for t in self._threads:
-            t.join()
-        self._threads = []
+        self._join_workers(stopping=stop_now)
         self._raise_thread_errors()      # a failed worker: neither its belief nor its tree is used
         timing = self._timing
         t0 = time.perf_counter()
@@ -293,6 +332,4 @@ class OnlinePlanner:
     def close(self) -> None:
         if self._threads:
             self._stop.set()
-            for t in self._threads:
-                t.join()
-            self._threads = []
+            self._join_workers(stopping=True)
