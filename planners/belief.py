@@ -35,12 +35,13 @@ from typing import Callable
 import numpy as np
 from numba import njit
 
-from scenarios.helicopter import (ALT, CEILING, EAST, NAVIGATION_ACTIONS, NORTH, YAW, HelicopterModel, eq2_step,
-                                  wrap_angle)
+from scenarios.helicopter import (ALT, CEILING, EAST, NAVIGATION_ACTIONS, NORTH, SPEED, YAW, HelicopterModel,
+                                  eq2_step, wrap_angle)
 from scenarios.jit import FASTMATH
 
 LAND_ACTION = 7  # scenarios.helicopter.Action.LAND: the state is held
 _NAVIGATION = tuple(int(a) for a in NAVIGATION_ACTIONS)
+_JITTERED = np.array([NORTH, EAST, ALT, YAW, SPEED])  # the columns regularised resampling moves
 
 
 @dataclass(frozen=True)
@@ -56,6 +57,14 @@ class BeliefConfig:
     # uniformly chosen, with this probability. 0 (the model's own closed loop): every particle flies
     # the advised action. With 0 a deviation is an outlier the belief follows only slowly.
     deviation_prob: float = 0.0
+    # Regularised resampling (Liu & West's kernel shrinkage): each resampled particle is moved toward
+    # the cloud's mean by a = sqrt(1 - h^2) and jittered by h times the cloud's spread, per column
+    # (north, east, altitude, heading, speed), which keeps the cloud's mean and variance and gives it
+    # N distinct particles again. Without it a hovering aircraft (decelerate at rest: no motion, no
+    # noise) resamples the same few positions over and over: its belief stayed 11-13 m off for 9
+    # steps while sitting on a 15 m landing zone. h: Silverman's rule for 5 dimensions, about 0.4 at
+    # 2,000 particles; 0 switches it off.
+    regularize: bool = True
 
     def __post_init__(self) -> None:
         if self.num_particles < 1:
@@ -211,7 +220,10 @@ class SIRBelief:
         resampled = outlier or ess < c.ess_fraction * n
         if resampled:
             idx = self._resample(w, self.rng)
+            mean, spread = self._moments(w)
             self.particles = self.particles[idx]
+            if c.regularize:
+                self._shrink_and_jitter(mean, spread)
             self.log_weights = np.zeros(n)
             if outlier and c.outlier_reseed_fraction > 0:
                 reseeded = self._reseed(obs, int(round(c.outlier_reseed_fraction * n)))
@@ -219,6 +231,26 @@ class SIRBelief:
             self.log_weights = np.log(np.maximum(w, 1e-300))
         self.last_update = UpdateInfo(ess, resampled, outlier, beta, best_chi2, reseeded)
         return self.last_update
+
+    def _moments(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Weighted mean and standard deviation of the regularised columns (heading: around its
+        circular mean, unwrapped)."""
+        x = self.particles[:, _JITTERED].copy()
+        mean_yaw = np.arctan2(w @ np.sin(x[:, 3]), w @ np.cos(x[:, 3]))
+        x[:, 3] = mean_yaw + wrap_angle(x[:, 3] - mean_yaw)
+        mean = w @ x
+        return mean, np.sqrt(np.maximum(w @ (x - mean) ** 2, 0.0))
+
+    def _shrink_and_jitter(self, mean: np.ndarray, spread: np.ndarray) -> None:
+        n = self.particles.shape[0]
+        h = (4.0 / (n * (_JITTERED.size + 2))) ** (1.0 / (_JITTERED.size + 4))
+        a = np.sqrt(1.0 - h * h)
+        x = self.particles[:, _JITTERED]
+        x[:, 3] = mean[3] + wrap_angle(x[:, 3] - mean[3])
+        x = a * x + (1.0 - a) * mean + h * spread * self.rng.standard_normal(x.shape)
+        x[:, 3] = wrap_angle(x[:, 3])
+        x[:, 4] = np.clip(x[:, 4], 0.0, self.model.vehicle.v_max)
+        self.particles[:, _JITTERED] = x
 
     def _tempering(self, ll: np.ndarray, min_ess: float) -> float:
         """Largest beta in (0, 1] whose tempered weights keep ESS >= min_ess (bisection)."""

@@ -161,3 +161,68 @@ def test_a_belief_needs_a_seeded_generator():
         SIRBelief(MODEL, s[None, :], BeliefConfig(num_particles=10))
     with pytest.raises(TypeError, match="seeded"):
         SIRBelief.around(MODEL, s, BeliefConfig(num_particles=10))
+
+
+def hover(regularize: bool, seed: int, steps: int = 15):
+    """A helicopter at rest (decelerate at rest: no motion, no noise) observed every step. The exact
+    posterior of its position is Gaussian: the belief starts from one fix with the sensor's sigma,
+    so after k more fixes its mean is the mean of the k + 1 fixes (equal variances)."""
+    rng = np.random.default_rng(seed)
+    truth = make_state(0.0, 0.0, 500.0, 0.3, 0.0, 100.0, 800.0)[None, :]
+    first = MODEL.observe(truth, rng)[0]
+    start = truth[0].copy()
+    start[:4] = first
+    belief = SIRBelief.around(MODEL, start, BeliefConfig(num_particles=2000, regularize=regularize),
+                              rng=np.random.default_rng(seed + 1))
+    belief.particles[:, :4] -= belief.particles[:, :4].mean(axis=0) - first  # centred on the first fix
+    fixes = [first]
+    for _ in range(steps):
+        belief.propagate(1)  # decelerate
+        o = MODEL.observe(truth, rng)[0]
+        fixes.append(o)
+        belief.update(o)
+    exact = np.mean(fixes, axis=0)[:2]
+    return float(np.hypot(*(belief.mean()[:2] - exact))), len(np.unique(belief.particles[:, 0]))
+
+
+def test_hovering_the_regularised_belief_follows_the_exact_posterior():
+    """Over 8 seeds of 30 fixes at rest, the regularised belief's mean is within 1.5 m of the exact
+    posterior's (whose own sigma is 10 / sqrt(31) = 1.8 m) and keeps 2,000 distinct particles;
+    without the regularisation the resampled cloud collapses onto a few dozen positions or fewer
+    and its mean strays more than twice as far on average (measured 1.25 m against 0.45 m)."""
+    with_reg = [hover(True, s, 30) for s in range(8)]
+    without = [hover(False, s, 30) for s in range(8)]
+    assert max(err for err, _ in with_reg) < 1.5
+    assert min(distinct for _, distinct in with_reg) == 2000
+    assert max(distinct for _, distinct in without) < 100
+    assert np.mean([err for err, _ in without]) > 2 * np.mean([err for err, _ in with_reg])
+
+
+def test_regularised_resampling_keeps_the_clouds_mean_and_spread():
+    """Liu & West's shrinkage keeps the weighted cloud's first two moments: the resampled particles'
+    mean and spread per column match the weighted ones computed here (heading around +-pi
+    included), within Monte Carlo error, and every particle is distinct again."""
+    rng = np.random.default_rng(4)
+    s = make_state(100.0, -50.0, 400.0, 3.1, 30.0, 100.0, 800.0)
+    p = np.repeat(s[None, :], 4000, axis=0)
+    p[:, [0, 1, 2, 4]] += rng.normal(0.0, [20.0, 10.0, 5.0, 3.0], (4000, 4))
+    p[:, 3] = (p[:, 3] + rng.normal(0.0, 0.1, 4000) + np.pi) % (2 * np.pi) - np.pi  # straddles +-pi
+    obs = MODEL.observe(s[None, :], rng)[0]
+    ll = MODEL.log_likelihood(obs, p)
+    w = np.exp(ll - ll.max())
+    w /= w.sum()
+    unwrapped = p.copy()
+    unwrapped[:, 3] = np.where(unwrapped[:, 3] < 0, unwrapped[:, 3] + 2 * np.pi, unwrapped[:, 3])
+    cols = [0, 1, 2, 3, 4]
+    mean = w @ unwrapped[:, cols]
+    std = np.sqrt(w @ (unwrapped[:, cols] - mean) ** 2)
+    b = SIRBelief(MODEL, p, BeliefConfig(num_particles=4000, ess_fraction=1.0), rng=np.random.default_rng(5))
+    assert b.update(obs).resampled
+    after = b.particles.copy()
+    after[:, 3] = np.where(after[:, 3] < 0, after[:, 3] + 2 * np.pi, after[:, 3])
+    got_mean, got_std = after[:, cols].mean(axis=0), after[:, cols].std(axis=0)
+    ess = 1.0 / np.sum(w * w)
+    assert np.all(np.abs(got_mean - mean) < 4 * std / np.sqrt(ess))
+    assert np.allclose(got_std, std, rtol=0.1)
+    assert len(np.unique(b.particles[:, 0])) == 4000
+    assert np.all(b.particles[:, 4] >= 0)

@@ -208,3 +208,37 @@ def test_max_backup_planner_stores_the_episodes_it_sampled():
         assert store.action[s + n - 1] == -1
     q, counts = planner.action_values()
     assert counts.sum() == 320 and np.all(np.isfinite(q[counts > 0]))
+
+
+def test_the_pilot_in_the_transition_flies_another_manoeuvre_at_its_rate(world, guide):
+    """pilot_deviation_prob = 0.4: of 20,000 rows advised 'accelerate', about 40 % fly one of the five
+    other manoeuvres, each about 8 % (recognised by what the step did: speed +-20 m/s, altitude
+    +-30 m, heading +-20 deg); with 0 the step is bit for bit the model's own step (the same draws)."""
+    from dataclasses import replace as dc_replace
+
+    from planners.heli.config import HeliPOMDPConfig
+
+    s = make_state(*world.start_state[:3], 0.0, 30.0, 80.0, 800.0)
+    s[2] += 300.0  # clear of the terrain
+    rows = np.repeat(s[None, :], 20_000, axis=0)
+    advised = nav(world, guide, False).action_index(Action.ACCELERATE)
+    p = nav(world, guide, False, config=dc_replace(HeliPOMDPConfig(), pilot_deviation_prob=0.4))
+    nxt = p.step_with_outcome(rows, np.full(rows.shape[0], advised), np.random.default_rng(5))[0]
+    dv, dh = nxt[:, 4] - 30.0, nxt[:, 2] - rows[:, 2]
+    dy = np.degrees(np.angle(np.exp(1j * (nxt[:, 3] - rows[:, 3]))))
+    # Each row's manoeuvre: the largest of the six effects in units of one step of it (the noise's
+    # sigma is an eighth of a step, so the argmax is wrong only past 4 sigma on two axes at once).
+    effect = np.column_stack([dv / 20, -dv / 20, dh / 30, -dh / 30, -dy / 20, dy / 20])
+    which = np.argmax(effect, axis=1)
+    order = (Action.ACCELERATE, Action.DECELERATE, Action.CLIMB, Action.DESCEND, Action.TURN_LEFT,
+             Action.TURN_RIGHT)
+    counts = {a: int((which == i).sum()) for i, a in enumerate(order)}
+    flown = counts
+    assert counts[Action.ACCELERATE] / rows.shape[0] == pytest.approx(0.6, abs=0.015)
+    for a in order:
+        if a != Action.ACCELERATE:
+            assert counts[a] / rows.shape[0] == pytest.approx(0.08, abs=0.008)
+    plain = nav(world, guide, False)
+    mine = plain.step_with_outcome(rows[:50], np.full(50, advised), np.random.default_rng(6))[0]
+    theirs = world.model.step(rows[:50], int(Action.ACCELERATE), np.random.default_rng(6))
+    assert np.array_equal(mine, theirs)

@@ -110,7 +110,8 @@ class MissionAgent:
             self.planner.close()
         mean = self.belief.mean()
         problem = HeliPOMDP(self.world, table, landing_zone_id=action.zone_id if landing else None,
-                            goal_active=self.status.goal_conditions and not landing, config=self.options.pomdp,
+                            goal_active=self.status.goal_conditions and not landing,
+                            config=replace(self.options.pomdp, pilot_deviation_prob=self.belief.config.deviation_prob),
                             steering=self.options.steering, local_centre=(mean[0], mean[1]),
                             rollout_seed=self.rollout_ss.spawn(1)[0])
         self.planner = OnlinePlanner(problem, self.belief, self.options.online, self.planner_rng)

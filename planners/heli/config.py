@@ -54,12 +54,19 @@ class HeliPOMDPConfig:
     observation_scale_sigmas: float = 6.0
     # Expected steps of the landing itself (brake, descend, land) added to the cost-to-go of a pick-up.
     landing_steps: float = 6.0
+    # The pilot in the transition: with this probability a step flies another manoeuvre than the one
+    # chosen (uniformly; never a land), as sim_bridge/pilot.py's pilot does. The agent sets it from
+    # the belief's deviation model (planners.belief.BeliefConfig.deviation_prob), so the tree and
+    # the belief assume the same pilot; 0 (sm2p plan: no pilot) leaves the model's streams unchanged.
+    pilot_deviation_prob: float = 0.0
 
     def __post_init__(self) -> None:
         if not 0.0 < self.discount < 1.0:
             raise ValueError("discount must be in (0, 1)")
         if self.local_map_m <= 0 or self.goal_radius_m <= 0 or self.rollout_depth < 0 or self.landing_rollout_depth < 0:
             raise ValueError("local_map_m and goal_radius_m must be > 0, rollout_depth >= 0")
+        if not 0.0 <= self.pilot_deviation_prob < 1.0:
+            raise ValueError("pilot_deviation_prob must be in [0, 1)")
 
     def as_dict(self) -> dict:
         return asdict(self)

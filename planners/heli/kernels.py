@@ -27,7 +27,8 @@ from scenarios.obstacles import obstacle_clearance
 (Q_GAMMA, Q_STEP, Q_CEILING, Q_COLLISION, Q_GOAL, Q_LAND_OK, Q_LAND_FAIL, Q_FUEL_OUT,
  Q_GOAL_N, Q_GOAL_E, Q_GOAL_H, Q_GOAL_R, Q_GOAL_ON, Q_LAND_AGL, Q_LAND_SPEED,
  Q_MAP_N, Q_MAP_E, Q_MAP_HALF, Q_FINAL_REWARD, Q_CAPTURE, Q_CAN_LAND, Q_METRIC_3D, Q_RADIUS,
- Q_CRUISE, Q_CLIMB, Q_DT, Q_VMAX, Q_FUEL_BURN, Q_TAIL, Q_FINAL_TOP, Q_TURN_STEP, Q_COUNT) = range(32)
+ Q_CRUISE, Q_CLIMB, Q_DT, Q_VMAX, Q_FUEL_BURN, Q_TAIL, Q_FINAL_TOP, Q_TURN_STEP, Q_PILOT_DEV, Q_COUNT) = range(33)
+NUM_MANOEUVRES = 6  # Action values 0-5: the navigation actions a pilot may fly instead of the advised one
 
 # Why an episode ended (diagnostics, tests, the closed loop's failure reasons).
 OUT_NONE, OUT_COLLISION, OUT_GOAL, OUT_LANDED, OUT_LAND_FAILED, OUT_FUEL, OUT_MAP_EXIT = range(7)
@@ -98,6 +99,17 @@ def transition_reward(src, k, dst, j, action, hit, Q, W, L, G):
     return r, False, OUT_NONE
 
 
+@njit(cache=True, fastmath=FASTMATH, inline="always")
+def flown_action(advised, deviation_prob, rng):
+    """The action the pilot flies: with `deviation_prob` another manoeuvre than the advised one,
+    uniformly (sim_bridge/pilot.py's model; a pilot never lands by mistake, nor fails to land when
+    told). No draw at all when the probability is 0, so a model without a pilot keeps its streams."""
+    if advised == LAND or deviation_prob <= 0.0 or rng.random() >= deviation_prob:
+        return advised
+    other = rng.integers(0, NUM_MANOEUVRES - 1)
+    return other + 1 if other >= advised else other
+
+
 @njit(cache=True, nogil=True, fastmath=FASTMATH)
 def step_kernel(states, actions, action_ids, rates, ctrl_sigma, obs_sigma, rng, Q, W, L, G,
                 out_states, out_obs, out_reward, out_terminal, out_outcome):
@@ -106,7 +118,7 @@ def step_kernel(states, actions, action_ids, rates, ctrl_sigma, obs_sigma, rng, 
     m = states.shape[0]
     dt, vmax, burn = Q[Q_DT], Q[Q_VMAX], Q[Q_FUEL_BURN]
     for k in range(m):
-        a = action_ids[actions[k]]
+        a = flown_action(action_ids[actions[k]], Q[Q_PILOT_DEV], rng)
         if a == LAND:  # a vertical touch-down where the aircraft is: the state is held
             for c in range(states.shape[1]):
                 out_states[k, c] = states[k, c]
@@ -174,6 +186,7 @@ def rollout_kernel(states, depth, rates, ctrl_sigma, rng, Q, W, L, G, P, out_val
             acts[j] = a
             for c in range(cur.shape[1]):
                 buf[j, c] = cur[k, c]
+            a = flown_action(a, Q[Q_PILOT_DEV], rng)
             if a != LAND:
                 alpha = rates[a, 0] + ctrl_sigma[0] * rng.standard_normal()
                 dh = rates[a, 1] + ctrl_sigma[1] * rng.standard_normal()

@@ -31,9 +31,9 @@ from planners.heli.guide import GuideTable
 from planners.heli.kernels import (OUTCOME_NAMES, Q_CAN_LAND, Q_CAPTURE, Q_CEILING, Q_CLIMB, Q_COLLISION, Q_COUNT,
                                    Q_CRUISE, Q_DT, Q_FINAL_REWARD, Q_FINAL_TOP, Q_FUEL_BURN, Q_FUEL_OUT, Q_GAMMA,
                                    Q_GOAL, Q_GOAL_E, Q_GOAL_H, Q_GOAL_N, Q_GOAL_ON, Q_GOAL_R, Q_LAND_AGL, Q_LAND_FAIL,
-                                   Q_LAND_OK, Q_LAND_SPEED, Q_MAP_E, Q_MAP_HALF, Q_MAP_N, Q_METRIC_3D, Q_RADIUS,
-                                   Q_STEP, Q_TAIL, Q_TURN_STEP, Q_VMAX, hit_codes, policy_kernel, rollout_kernel,
-                                   step_kernel)
+                                   Q_LAND_OK, Q_LAND_SPEED, Q_MAP_E, Q_MAP_HALF, Q_MAP_N, Q_METRIC_3D, Q_PILOT_DEV,
+                                   Q_RADIUS, Q_STEP, Q_TAIL, Q_TURN_STEP, Q_VMAX, hit_codes, policy_kernel,
+                                   rollout_kernel, step_kernel)
 from planners.pomdp.problem import StepResult
 from scenarios.helicopter import ALT, NAVIGATION_ACTIONS, OBS_DIM, STATE_DIM, Action
 from scenarios.no_fly import NoFlyZone, ZoneSet
@@ -160,6 +160,7 @@ class HeliPOMDP:
         q[Q_VMAX] = v.v_max
         q[Q_FUEL_BURN] = v.fuel_per_step_kg
         q[Q_TURN_STEP] = self.turn_step_rad
+        q[Q_PILOT_DEV] = c.pilot_deviation_prob
         return q
 
     def set_table(self, table: GuideTable) -> None:
