@@ -4,9 +4,11 @@ At a leaf, a hypothesis h is drawn from the belief of the leaf node (a particle 
 parent, advanced by the leaf's action and kept only if it gives the leaf's observation), and the
 episode's own state s is rolled out under the MDP's greedy policy *for h*: a = argmax Q*(h, .),
 both s and h stepped with a, the rewards of s counted. That policy does not look at s, so its
-return estimates the value of a real (belief-only) policy: a lower bound on the leaf's value that
-grows as the belief sharpens (RockSample: a rock is sampled because h says it is good, and pays
--10 when s disagrees, unless a check in the tree above made the two agree). The MDP's V*(s)
+return estimates the value of a real (belief-only) policy, which grows as the belief sharpens
+(RockSample: a rock is sampled because h says it is good, and pays -10 when s disagrees, unless a
+check in the tree above made the two agree); on RockSample it is a lower bound on the leaf's value.
+A rollout stops when h ends (Tag: h's opponent tagged), so there it is not a strict bound. Its bias
+is the converse of V*'s: it credits no sensing after the leaf, so sensing at once pays too well. The MDP's V*(s)
 itself (the "mdp" leaf value) credits every leaf with knowing the hidden state, so checking never
 pays below the tree; this is the posterior-sampling counterpart of DESPOT's belief-mode default
 policy. Without a usable hypothesis (no stored particle gives the observation), h = s.
