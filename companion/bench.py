@@ -6,15 +6,23 @@ at send and at receipt: the latency of step k is the arrival of SM2P_ADVICE for 
 sending of step k's first GLOBAL_POSITION_INT, so it includes both UDP hops and the link thread. On
 most steps that is the belief update, ABT's root move and the argmax; on steps that start a new tree
 (the first, a pick-up, a mission change) it includes one planning budget.
+
+The flood: from step `--flood-at` on, a process of its own (companion/flood.py) sends `--flood-rate`
+messages a second (ATTITUDE claiming the vehicle's system id: they pass every filter of the link) to
+the companion's port for `--flood-seconds`. `advice_latency_ms_p99` is over the steps outside the
+flood; `flood_advice_late_ms` is the worst latency of a step observed during the flood minus the
+median latency of the steps outside it (how much later than usual the pilot got the advice).
 """
 from __future__ import annotations
 
 import json
 import os
 import platform
+import re
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -23,8 +31,12 @@ import numpy as np
 import sm2p_dialect
 
 
-def step_latencies(tlog: Path) -> dict[int, float]:
-    """Per step: ms from the SITL sending the step's first GLOBAL_POSITION_INT to the advice arriving."""
+_PORT_LINE = re.compile(r"companion on udp 127\.0\.0\.1:(\d+)")
+
+
+def step_latencies(tlog: Path, sent_at: dict | None = None) -> dict[int, float]:
+    """Per step: ms from the SITL sending the step's first GLOBAL_POSITION_INT to the advice arriving
+    (`sent_at`, when given, gets each step's send time, wall seconds)."""
     log = sm2p_dialect.connection(str(tlog))
     sent: dict[int, float] = {}
     latency: dict[int, float] = {}
@@ -38,7 +50,58 @@ def step_latencies(tlog: Path) -> dict[int, float]:
             sent.setdefault(int(m.time_boot_ms) // 5000, t)
         elif kind == "SM2P_ADVICE" and int(m.step) in sent and int(m.step) not in latency:
             latency[int(m.step)] = 1e3 * (t - sent[int(m.step)])
+    if sent_at is not None:
+        sent_at.update(sent)
     return latency
+
+
+def _fly_with_flood(cmd: list[str], args) -> tuple[int, str, str, dict]:
+    """Run `sm2p fly`; once it names the companion's port, start the flood at step `flood_at` (the SITL
+    starts right after that line). (exit code, stdout, stderr, the flood's own report)."""
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    err_lines: list[str] = []
+    port: dict = {}
+    seen = threading.Event()
+
+    def read_stderr() -> None:
+        for line in proc.stderr:
+            err_lines.append(line)
+            m = _PORT_LINE.search(line)
+            if m and not seen.is_set():
+                port["port"], port["t"] = int(m.group(1)), time.monotonic()
+                seen.set()
+
+    reader = threading.Thread(target=read_stderr, daemon=True)
+    reader.start()
+    report: dict = {}
+    while args.flood_rate > 0 and not seen.wait(0.5) and proc.poll() is None:
+        continue                                    # the warm-up compiles before the line comes
+    if args.flood_rate > 0 and seen.is_set():
+        delay = args.flood_at * 5.0 / args.speedup
+        time.sleep(max(0.0, port["t"] + delay - time.monotonic()))
+        if proc.poll() is None:
+            flood = subprocess.run([sys.executable, "-m", "companion.flood", "--port", str(port["port"]), "--rate",
+                                    f"{args.flood_rate:g}", "--seconds", f"{args.flood_seconds:g}", "--system", "1"],
+                                   capture_output=True, text=True)
+            if flood.returncode == 0 and flood.stdout.strip():
+                report = json.loads(flood.stdout.strip().splitlines()[-1])
+    out = proc.stdout.read()           # stderr is the reader thread's
+    proc.wait()
+    reader.join(5)
+    return proc.returncode, out, "".join(err_lines), report
+
+
+def _flood_figures(lat: dict, sent: dict, flood: dict) -> tuple[dict, dict]:
+    """(figures, the latencies of the steps outside the flood)."""
+    if not flood:
+        return {"flood_rate_achieved": None, "flood_steps": 0, "flood_advice_late_ms": None}, lat
+    inside = {k: v for k, v in lat.items() if flood["t_first"] <= sent.get(k, -1.0) <= flood["t_last"]}
+    outside = {k: v for k, v in lat.items() if k not in inside}
+    base = float(np.median(list(outside.values()))) if outside else float("nan")
+    worst = max(inside.values()) if inside else float("nan")
+    return {"flood_rate_achieved": flood.get("rate_achieved"), "flood_frames_sent": flood.get("frames_sent"),
+            "flood_steps": len(inside), "flood_advice_latency_ms_max": round(worst, 1),
+            "flood_advice_late_ms": round(worst - base, 1)}, outside
 
 
 def main_bench(args) -> int:
@@ -47,14 +110,16 @@ def main_bench(args) -> int:
         cmd = [sys.executable, "-m", "companion.cli", "fly", "--scenario", args.scenario, "--realtime",
                f"{args.speedup:g}", "--budget", f"{args.budget:g}", "--max-steps", str(args.steps), "--no-map",
                "--quiet", "--out-dir", tmp, "--run-name", "bench"]
-        proc = subprocess.run(cmd, capture_output=True, text=True)
-        if proc.returncode not in (0, 3):
-            print(proc.stderr, file=sys.stderr)
+        code, stdout, stderr, flood = _fly_with_flood(cmd, args)
+        if code not in (0, 3):
+            print(stderr, file=sys.stderr)
             return 1
-        line = json.loads(proc.stdout.strip().splitlines()[-1])
-        lat = step_latencies(Path(tmp) / "bench.tlog")
+        line = json.loads(stdout.strip().splitlines()[-1])
+        sent: dict = {}
+        lat = step_latencies(Path(tmp) / "bench.tlog", sent)
         outcome = json.loads((Path(tmp) / "bench.json").read_text())
-    values = np.array(sorted(lat.values())) if lat else np.array([np.nan])
+    flood_figures, quiet = _flood_figures(lat, sent, flood)
+    values = np.array(sorted(quiet.values())) if quiet else np.array([np.nan])
     window_ms = 5000.0 / args.speedup
     print(json.dumps({
         "bench": "companion", "platform": platform.platform(), "cpu_count": os.cpu_count(),
@@ -63,8 +128,11 @@ def main_bench(args) -> int:
         "steps": outcome.get("steps"), "advised_steps": outcome["pilot"]["with_advice"],
         "advice_latency_ms_median": round(float(np.median(values)), 1),
         "advice_latency_ms_p90": round(float(np.percentile(values, 90)), 1),
+        "advice_latency_ms_p99": round(float(np.percentile(values, 99)), 1),
         "advice_latency_ms_max": round(float(values.max()), 1),
-        "late_advice": int(np.sum(values > window_ms)),
+        "advice_latency_p99_beyond_budget_ms": round(float(np.percentile(values, 99)) - 1e3 * args.budget, 1),
+        "late_advice": int(np.sum(np.array(list(lat.values())) > window_ms)) if lat else 0,
+        **flood_figures,
         "mean_episodes_per_step": line["companion"]["mean_episodes_per_step"],
         "mean_belief_update_ms": line["companion"]["mean_belief_update_ms"],
         "bench_seconds": round(time.perf_counter() - t0, 1)}))
