@@ -62,6 +62,57 @@ def ucb_select(nodes, q_sum, q_count, pending, exploration, tiebreak):
 
 
 @njit(cache=True)
+def ucb_select_legal(nodes, q_sum, q_count, pending, legal, exploration, tiebreak):
+    """`ucb_select` over the legal actions of each node only (legal[node, a]); a node without a
+    legal action takes action 0. Kept apart so that callers without legality keep the plain kernel."""
+    m = nodes.shape[0]
+    num_actions = q_sum.shape[1]
+    actions = np.empty(m, dtype=np.int64)
+    expanded = np.zeros(m, dtype=np.bool_)
+    for i in range(m):
+        n = nodes[i]
+        least = 1 << 62
+        n_least = 0
+        for a in range(num_actions):
+            if legal[n, a] and q_count[n, a] == 0:
+                p = pending[n, a]
+                if p < least:
+                    least = p
+                    n_least = 1
+                elif p == least:
+                    n_least += 1
+        chosen = 0
+        if n_least > 0:
+            pick = int(tiebreak[i] * n_least)
+            for a in range(num_actions):
+                if legal[n, a] and q_count[n, a] == 0 and pending[n, a] == least:
+                    if pick == 0:
+                        chosen = a
+                        break
+                    pick -= 1
+            expanded[i] = True
+        else:
+            total = 0
+            for a in range(num_actions):
+                if legal[n, a]:
+                    total += q_count[n, a] + pending[n, a]
+            log_total = np.log(max(total, 1))
+            best = -np.inf
+            for a in range(num_actions):
+                if legal[n, a]:
+                    c = q_count[n, a]
+                    value = q_sum[n, a] / c + exploration * np.sqrt(log_total / (c + pending[n, a]))
+                    if value > best:
+                        best = value
+                        chosen = a
+        actions[i] = chosen
+        pending[n, chosen] += 1
+    for i in range(m):
+        pending[nodes[i], actions[i]] = 0
+    return actions, expanded
+
+
+@njit(cache=True)
 def backup_returns(starts, lengths, node, action, reward, ret, leaf_values, q_sum, q_count, discount, sign):
     """Credit each episode's discounted returns to its (node, action) pairs.
 

@@ -19,7 +19,7 @@ import numpy as np
 
 from planners.abt.config import ABTConfig, Budget
 from planners.abt.episodes import EpisodeStore
-from planners.abt.kernels import backup_max, backup_returns, record_step, ucb_select
+from planners.abt.kernels import backup_max, backup_returns, record_step, ucb_select, ucb_select_legal
 from planners.abt.observation_index import DiscreteObservationIndex, GridObservationIndex
 from planners.abt.stats import ABTStats, ImproveReport, RepairReport, UpdateReport
 from planners.abt.tree import BeliefTree
@@ -88,7 +88,8 @@ class ABTPlanner:
         particles = np.ascontiguousarray(particles, dtype=np.float64).reshape(-1, self.problem.state_dim)
         slots = self.config.hypothesis_slots if self._leaf_mode == "hypothesis" else 0
         self.tree = BeliefTree(self.problem.num_actions, self.problem.observation_dim,
-                               particle_slots=slots, state_dim=self.problem.state_dim)
+                               particle_slots=slots, state_dim=self.problem.state_dim,
+                               with_legal=has_hook(self.problem, "legal_actions"))
         self.store = EpisodeStore(self.problem.state_dim)
         self.index = self._new_index()
         self._set_root_belief(particles, terminal)
@@ -104,6 +105,8 @@ class ABTPlanner:
         self._root_states = states
         self._root_terminal = np.zeros(states.shape[0], bool) if terminal is None else terminal
         self._start_states = states[~self._root_terminal]
+        if self.tree.with_legal and self._start_states.shape[0]:
+            self.tree.legal[self.tree.root] = self.problem.legal_actions(self._start_states[:1])[0]
 
     def rebuild(self) -> None:
         """Throw the tree away but keep the root belief (the fallback of `apply_change`)."""
@@ -267,11 +270,19 @@ class ABTPlanner:
             if t == 0 and first_action is not None:
                 actions = np.full(m, first_action, dtype=np.int64)
                 expanded = np.full(m, tree.q_count[root, first_action] == 0)
+            elif tree.with_legal:
+                actions, expanded = ucb_select_legal(nodes, tree.q_sum, tree.q_count, tree.pending, tree.legal,
+                                                     self.config.exploration, rng.random(active.shape[0]))
             else:
                 actions, expanded = ucb_select(nodes, tree.q_sum, tree.q_count, tree.pending,
                                                self.config.exploration, rng.random(active.shape[0]))
             next_states, observations, rewards, terminal = problem.step(states, actions, rng)
+            size_before = tree.size
             children = index.find_or_add(tree, nodes, actions, observations)
+            if tree.with_legal:
+                new = children >= size_before  # a new node's legal actions, from the state that made it
+                if new.any():
+                    tree.legal[children[new]] = problem.legal_actions(next_states[new])
             steps += active.shape[0]
             stop = record_step(t, active, actions, rewards, next_states, children, terminal, expanded,
                                st, nd, ac, rw, te, lengths, depth_cap)

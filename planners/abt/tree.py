@@ -16,7 +16,7 @@ from numba import njit
 
 class BeliefTree:
     def __init__(self, num_actions: int, observation_dim: int, capacity: int = 1024,
-                 particle_slots: int = 0, state_dim: int = 0) -> None:
+                 particle_slots: int = 0, state_dim: int = 0, with_legal: bool = False) -> None:
         self.num_actions = num_actions
         self.observation_dim = observation_dim
         # Optional per-node sample of the node's particles: the first `particle_slots` states of
@@ -25,6 +25,9 @@ class BeliefTree:
         # leaf value). 0 = not kept.
         self.particle_slots = particle_slots
         self.state_dim = state_dim
+        # Optional legal[node, a]: the actions the problem allows at the node (`legal_actions`),
+        # set when the node is created; all legal until then.
+        self.with_legal = with_legal
         self.size = 0
         self._alloc(capacity)
         self.root = self.add_node(-1, -1, np.zeros(observation_dim))
@@ -46,12 +49,14 @@ class BeliefTree:
         self.value = np.zeros(capacity)
         self.sample_states = np.zeros((capacity if self.particle_slots else 0, self.particle_slots, self.state_dim))
         self.sample_count = np.zeros(capacity if self.particle_slots else 0, dtype=np.int64)
+        self.legal = np.ones((capacity if self.with_legal else 0, self.num_actions), dtype=np.bool_)
         self.capacity = capacity
 
     def _arrays(self):
         arrays = (self.q_sum, self.q_count, self.parent, self.parent_action, self.depth, self.obs_rep,
                   self.n_particles, self.n_terminal, self.leaf_sum, self.value)
-        return arrays + ((self.sample_states, self.sample_count) if self.particle_slots else ())
+        arrays += (self.sample_states, self.sample_count) if self.particle_slots else ()
+        return arrays + ((self.legal,) if self.with_legal else ())
 
     def _grow(self, needed: int) -> None:
         capacity = self.capacity

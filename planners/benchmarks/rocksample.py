@@ -216,6 +216,26 @@ class RockSample:
         return _likelihood_batch(next_states, np.asarray(actions, dtype=np.int64), o, self._arrays["rock_x"],
                                  self._arrays["rock_y"], self.half_efficiency_distance)
 
+    def legal_actions(self, states: np.ndarray) -> np.ndarray:
+        """POMCP's legal actions (Silver & Veness's GenerateLegal): no move off the grid (east is
+        always legal: it exits), nor into a blocked cell; sample only on a rock's cell. These
+        actions change nothing, so ABT would only spend episodes on them."""
+        x, y = states[:, 0].astype(np.int64), states[:, 1].astype(np.int64)
+        n, size = states.shape[0], self.size
+        blocked, rock_x, rock_y = self._arrays["blocked"], self._arrays["rock_x"], self._arrays["rock_y"]
+        legal = np.ones((n, self.num_actions), dtype=bool)
+
+        def free(cx, cy):
+            inside = (cx >= 0) & (cy >= 0) & (cx < size) & (cy < size)
+            return inside & ~blocked[np.where(inside, cy * size + cx, 0)]
+
+        legal[:, rules.NORTH] = free(x, y + 1)
+        legal[:, rules.EAST] = (x + 1 >= size) | free(x + 1, y)
+        legal[:, rules.SOUTH] = free(x, y - 1)
+        legal[:, rules.WEST] = free(x - 1, y)
+        legal[:, rules.SAMPLE] = ((x[:, None] == rock_x[None, :]) & (y[:, None] == rock_y[None, :])).any(axis=1)
+        return legal
+
     # ----- the state space (for solvers that enumerate it, e.g. planners.abt.mdp) -----------
     @property
     def num_states(self) -> int:

@@ -16,10 +16,12 @@ class PublishedFigure:
     approximate: bool = False  # "about": the figure as the issue quotes it, rounded
 
 
-# ABT's settings, chosen by measurement at 10,000 (Tag 5,000) episodes a step on the same start
-# states (README, "POMDP benchmarks"): the "hypothesis" leaf value over the "mdp" one (RockSample,
-# Tag), the "mean" estimator over "max" (RockSample: "max" kept checking, 29-58 steps an episode),
-# UCB 10 over 4 on Tag. POMCP keeps the UCB constant and depth of `sm2p bench abt` on RockSample.
+# ABT's settings, chosen by measurement on the same start states (README, "POMDP benchmarks"):
+# RockSample: the "mdp" leaf value (with the problem's legal actions) over the "hypothesis" one,
+# whose lower bound credits no later sensing and so senses everything first (+1.9 on 10 paired
+# runs at 1 s a step); the "mean" estimator ("max" kept checking, 29-58 steps an episode). Tag:
+# the "hypothesis" leaf (4 a leaf) over "mdp", UCB 10 over 4. POMCP keeps the UCB constant and
+# depth of `sm2p bench abt` on RockSample.
 @dataclass(frozen=True)
 class ProblemSpec:
     name: str                 # the --problem value
@@ -58,13 +60,13 @@ YE = "Ye, Somani, Hsu & Lee, JAIR 2017 (DESPOT)"
 PROBLEMS: dict[str, ProblemSpec] = {
     "rocksample-7-8": ProblemSpec(
         "rocksample-7-8", "RockSample(7,8)", _rocksample_7_8,
-        ABTConfig(exploration=4.0, max_depth=60, leaf_value="hypothesis", rollouts_per_leaf=4),
+        ABTConfig(exploration=4.0, max_depth=60, leaf_value="mdp"),
         exploration=4.0, max_depth=60, particles=1000, target=21.0,
         published=(PublishedFigure("POMCP", 20.71, SILVER), PublishedFigure("R-DESPOT", 20.9, YE, True),
                    PublishedFigure("SARSOP (offline)", 21.39, YE))),
     "rocksample-11-11": ProblemSpec(
         "rocksample-11-11", "RockSample(11,11)", _rocksample_11_11,
-        ABTConfig(exploration=4.0, max_depth=80, leaf_value="hypothesis", rollouts_per_leaf=4),
+        ABTConfig(exploration=4.0, max_depth=80, leaf_value="mdp"),
         exploration=4.0, max_depth=80, particles=1000, target=21.0,
         published=(PublishedFigure("POMCP", 20.01, SILVER), PublishedFigure("R-DESPOT", 21.8, YE, True))),
     "tag": ProblemSpec(

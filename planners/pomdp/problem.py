@@ -68,6 +68,14 @@ class GenerativePOMDP(Protocol):
 #                                                          into the first such state)
 #   observation_likelihood(next_states, actions, observation[k]) -> float64 [N]
 #                                                          Z(o | s', a), for importance resampling
+#   legal_actions(states) -> bool [N, num_actions]        the actions worth considering (as POMCP's
+#                                                          GenerateLegal: no move off the grid); must
+#                                                          be the same for all states of a belief node
+#                                                          (a function of the history), ABT's generic
+#                                                          descent takes it from the node's first state
+#   enumerate_states() -> float64 [S, state_dim]           the non-terminal states, and
+#   state_index(states) -> int64 [N]                       each state's row there (-1 terminal): ABT's
+#                                                          MDP leaf values (planners/abt/mdp.py)
 #   fused_descent(states, tree, index, config, first_action, rng) -> (scratch, steps)
 #                                                          ABT's tree descent of one batch in one
 #                                                          compiled call (continuous observations;
@@ -79,6 +87,9 @@ OPTIONAL_HOOKS = (
     "is_state_affected",
     "observation_likelihood",
     "fused_descent",
+    "legal_actions",
+    "enumerate_states",
+    "state_index",
 )
 
 
