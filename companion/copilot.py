@@ -386,8 +386,9 @@ class Copilot:
         start = self.world.start_state
         full = float(s.fuel.full_kg)
         fuel = full if self.observer.state.fuel_pct is None else full * self.observer.state.fuel_pct / 100.0
-        # At step 0 the scenario's start speed is the flight plan's; a late join takes the ground speed.
-        speed = float(start[SPEED]) if obs.step == 0 else obs.ground_speed_mps
+        # At step 0 the scenario's start speed is the flight plan's; a late join, or a new flight after
+        # the autopilot rebooted (in the air, as the fault matrix plays it), takes the ground speed.
+        speed = float(start[SPEED]) if obs.step == 0 and self.stats.reboots == 0 else obs.ground_speed_mps
         state = make_state(*obs.vector, speed, fuel, self.ceiling)
         self.belief = SIRBelief.around(self.world.model, state, self.options.belief, self.belief_rng)
 

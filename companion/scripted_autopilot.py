@@ -61,11 +61,14 @@ class ScriptedAutopilot:
         self.mav.heartbeat_send(MAV_TYPE_HELICOPTER, MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, MAV_STATE_ACTIVE)
 
     def position(self, step: int, north: float, east: float, alt: float, yaw_rad: float, hdg_cdeg=None,
-                 ms_offset: int = 0) -> None:
+                 ms_offset: int = 0, speed: float = 0.0) -> None:
+        """GLOBAL_POSITION_INT of step k; `speed` (m/s along the heading) gives vx/vy."""
         lat, lon = self.world.frame.to_geodetic(north, east)
         hdg = int(round(math.degrees(yaw_rad) * 100)) % 36000 if hdg_cdeg is None else hdg_cdeg
+        vx, vy = int(100 * speed * math.cos(yaw_rad)), int(100 * speed * math.sin(yaw_rad))
         self.mav.global_position_int_send(step * 5000 + ms_offset, int(round(float(lat) * 1e7)),
-                                          int(round(float(lon) * 1e7)), int(alt * 1000), int(alt * 1000), 0, 0, 0, hdg)
+                                          int(round(float(lon) * 1e7)), int(alt * 1000), int(alt * 1000), vx, vy, 0,
+                                          hdg)
 
     def on_message(self, m) -> None:
         """What the autopilot does with a message it received (commands to it are acknowledged)."""

@@ -280,3 +280,24 @@ def test_a_far_position_that_stays_is_where_the_belief_restarts(tmp_path, w1):
     assert _error_m(w1, there, n + 3000.0, e + 4000.0) < 100.0
     texts = [t for _, t in statustexts(ap.received)]
     assert any("position jumped and stayed there" in t for t in texts), texts
+
+
+def test_after_an_autopilot_reboot_in_the_air_the_belief_takes_the_reported_speed(tmp_path, w1):
+    """The autopilot reboots in flight (its clock from zero again) while the aircraft flies at 40 m/s:
+    the new flight's belief starts at the ground speed it reports, not at the flight plan's start speed
+    (0 m/s in scenario 1), which left the belief 490 m behind in `sm2p bench faults`."""
+    n, e, alt, yaw = _start(w1)
+    with running_companion(tmp_path, w1) as (session, port):
+        ap = FakeAutopilot(port, w1)
+        try:
+            ap.ready()
+            for k in range(60, 63):                        # up for 5 minutes: the companion joins late
+                ap.position(k, n + 200.0 * (k - 60) * math.cos(yaw), e + 200.0 * (k - 60) * math.sin(yaw), alt,
+                            yaw, speed=40.0)
+                ap.wait("SM2P_ADVICE", where=lambda m, k=k: m.step == k)
+            ap.position(0, n + 600.0 * math.cos(yaw), e + 600.0 * math.sin(yaw), alt, yaw, speed=40.0)
+            first = ap.wait("SM2P_ADVICE", where=lambda m: m.step == 0)
+        finally:
+            ap.close()
+    assert session.copilot.stats.reboots == 1
+    assert abs(first.mean_speed - 40.0) < 5.0, first.mean_speed
