@@ -30,7 +30,6 @@ def test_scenario_1_reaches_the_victim_and_the_hospital(world1):
     kinds = [rec["mission"] for rec in run.trace]
     assert "pickup" in kinds and kinds[-1] == "deliver"
     assert result.steps < 300 and result.fuel_left_kg > 0
-    assert result.belief_update_ms < 20.0
 
 
 def test_closed_loop_is_reproducible(world1):

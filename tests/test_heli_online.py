@@ -111,3 +111,31 @@ def test_the_online_planner_needs_a_seeded_generator(setup):
                               rng=np.random.default_rng(0))
     with pytest.raises(TypeError, match="seeded"):
         OnlinePlanner(problem, belief, OnlineConfig())
+
+
+def test_in_the_landing_problem_the_controllers_manoeuvre_is_kept_within_the_margin(setup):
+    """At rest 40 m short of the zone and facing it, the controller creeps (an altitude action).
+    With the landing margin at 0 the planner takes ABT's argmax Q-hat; with an unbounded margin the
+    controller's manoeuvre whatever ABT found; the default (5 %) applies to the landing problem only."""
+    world, guide = setup
+    tn, te, _ = guide.leg.points[-1]
+    ground = float(world.terrain.surface(tn, te))
+    start = make_state(tn - 40.0, te, ground + 70.0, 0.0, 0.0, 80.0, 800.0)
+    act = guide.mission_action(start[None, :])
+    assert act.kind == "pickup"
+
+    def planner_with(margin):
+        problem = HeliPOMDP(world, guide.table(act), landing_zone_id=guide.leg.zone_id, rollout_seed=3)
+        belief = SIRBelief.around(world.model, start, BeliefConfig(num_particles=500), rng=np.random.default_rng(4))
+        cfg = OnlineConfig(landing_prefer_controller_margin=margin)
+        return OnlinePlanner(problem, belief, cfg, rng=np.random.default_rng(5))
+
+    assert OnlineConfig().landing_prefer_controller_margin == 0.05 and OnlineConfig().prefer_controller_margin == 0.0
+    free, tied = planner_with(0.0), planner_with(1e9)
+    a_free, a_tied = free.plan(Budget(episodes=600)), tied.plan(Budget(episodes=600))
+    controller = free.problem.action_index(int(free.problem.controller_actions(free.belief.mean()[None, :])[0]))
+    q, counts = free.abt.action_values()
+    assert a_free in (int(np.argmax(np.where(counts > 0, q, -np.inf))), free.problem.land_index)
+    assert a_tied in (controller, tied.problem.land_index)
+    assert a_tied != free.problem.land_index  # 40 m short of the zone: not over it
+    assert a_free != a_tied  # (these seeds: ABT's argmax is a turn, the controller creeps)

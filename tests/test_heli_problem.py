@@ -133,14 +133,14 @@ def test_land_success_and_failures(world, guide):
     assert p.land_value(np.repeat(good[None, :], 4, axis=0)) == pytest.approx(10_000.0)
     mixed = np.array([good, make_state(tn, te, ground + 100.0, 0.3, 0.0, 80.0, 800.0)])
     assert p.land_value(mixed) == pytest.approx(0.5 * 10_000.0 - 0.5 * 50_000.0)
-    # The decision's margin (10 m): a belief at 70 m AGL lands in the truth (<= 75 m) but is judged
-    # as 80 m up, a failure; at 60 m it is judged at 70 m, a success.
+    # The decision's margin (5 m): a belief at 72 m AGL lands in the truth (<= 75 m) but is judged
+    # as 77 m up, a failure; at 68 m it is judged at 73 m, a success.
     margin = p.config.land_decision_margin_m
-    assert margin == 10.0
+    assert margin == 5.0
     at = lambda agl: make_state(tn, te, ground + agl, 0.3, 0.0, 80.0, 800.0)
-    assert step_one(p, at(70.0), Action.LAND)[3] == OUT_LANDED
-    assert p.land_value(at(70.0)[None, :]) == pytest.approx(-50_000.0)
-    assert p.land_value(at(60.0)[None, :]) == pytest.approx(10_000.0)
+    assert step_one(p, at(72.0), Action.LAND)[3] == OUT_LANDED
+    assert p.land_value(at(72.0)[None, :]) == pytest.approx(-50_000.0)
+    assert p.land_value(at(68.0)[None, :]) == pytest.approx(10_000.0)
     with pytest.raises(KeyError):
         nav(world, guide, False).action_index(Action.LAND)
 

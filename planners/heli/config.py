@@ -34,8 +34,10 @@ class HeliPOMDPConfig:
     land_max_speed_mps: float = 10.0
     # The decision to land (`HeliPOMDP.land_value`) judges the belief as if it were this much higher
     # than its particles say: the filter's altitude spread under-states its error when it hovers
-    # (seen: a land at 75.6 m AGL on a belief that put every particle at or below 75 m).
-    land_decision_margin_m: float = 10.0
+    # (seen: a land at 75.6 m AGL on a belief that put every particle at or below 75 m). 10 m kept
+    # ABT hovering over the zone for 35 steps: the altitude drifts 2.5 m a step at rest, and at
+    # 62-67 m AGL the margin put a share of the particles over the limit.
+    land_decision_margin_m: float = 5.0
     # Local map: a square of this side centred on the belief's mean, re-centred every step. A state
     # leaving it ends the episode with the guide's value-to-go of that state (`value_to_go`): the map
     # bounds what one planning step considers, the guide's cost-to-go stands in for the rest.

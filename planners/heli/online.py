@@ -54,6 +54,12 @@ class OnlineConfig:
     # > 0: keep the steering controller's action when its Q-hat is within this fraction of the best
     # (ABT then only overrides the mission-guided controller when it finds something clearly better).
     prefer_controller_margin: float = 0.0
+    # The same in the landing problem. There the rollouts land from each particle's own state (each
+    # "knows" where it is), so waiting at rest scores about as well as moving toward the zone and
+    # ABT's argmax among them is noise: scenario 3's approaches took a median 40 steps where its own
+    # controller alone takes 23. ABT still decides when to land (the exact land value) and overrides
+    # a manoeuvre it finds clearly better.
+    landing_prefer_controller_margin: float = 0.05
     land_check_particles: int = 300   # landing problem: particles for the unbiased "go on" estimate
     # A worker still running this long after the stop signal (4 times as long after the end of its
     # time budget) has hung: it is abandoned and reported (WorkerHung) instead of blocking the
@@ -136,7 +142,8 @@ class OnlinePlanner:
             # more episodes first, so the argmax is not over whatever happened to be tried.
             self._count(self.abt.improve(Budget(episodes=4 * self.config.abt.episodes_per_batch)))
         best = self.abt.best_action()
-        margin = self.config.prefer_controller_margin
+        landing = getattr(self.problem, "landing", False)
+        margin = self.config.landing_prefer_controller_margin if landing else self.config.prefer_controller_margin
         if margin > 0 and best < self.problem.num_actions:
             q, counts = self.abt.action_values()
             env = int(self.problem.controller_actions(self.belief.mean()[None, :])[0])
