@@ -77,8 +77,9 @@ def _fly_with_flood(cmd: list[str], args) -> tuple[int, str, str, dict]:
     while args.flood_rate > 0 and not seen.wait(0.5) and proc.poll() is None:
         continue                                    # the warm-up compiles before the line comes
     if args.flood_rate > 0 and seen.is_set():
-        delay = args.flood_at * 5.0 / args.speedup
-        time.sleep(max(0.0, port["t"] + delay - time.monotonic()))
+        start = port["t"] + args.flood_at * 5.0 / args.speedup
+        while time.monotonic() < start and proc.poll() is None:
+            time.sleep(0.05)                        # a flight shorter than --flood-at ends before it
         if proc.poll() is None:
             flood = subprocess.run([sys.executable, "-m", "companion.flood", "--port", str(port["port"]), "--rate",
                                     f"{args.flood_rate:g}", "--seconds", f"{args.flood_seconds:g}", "--system", "1"],

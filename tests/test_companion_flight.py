@@ -219,14 +219,20 @@ def test_the_companion_flies_through_mavproxy(tmp_path):
 
 
 def test_bench_companion_prints_one_json_line():
-    proc = subprocess.run([sys.executable, "-m", "companion.cli", "bench", "companion", "--steps", "6", "--speedup",
-                           "5", "--budget", "0.2"], capture_output=True, text=True, timeout=300)
+    """12 steps at 1 s a step, a flood of 10,000 messages/s from the 4th second for 3 s: the flood ran
+    at its rate and covered steps, whose latency is kept apart from the others'."""
+    proc = subprocess.run([sys.executable, "-m", "companion.cli", "bench", "companion", "--steps", "12", "--speedup",
+                           "5", "--budget", "0.2", "--flood-at", "4", "--flood-seconds", "3"], capture_output=True,
+                          text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.strip().splitlines()
     assert len(lines) == 1
     row = json.loads(lines[0])
-    assert row["bench"] == "companion" and row["steps"] == 6 and row["advised_steps"] >= 5
-    assert 0 < row["advice_latency_ms_median"] <= row["advice_latency_ms_max"]
+    assert row["bench"] == "companion" and row["steps"] == 12 and row["advised_steps"] >= 11
+    assert 0 < row["advice_latency_ms_median"] <= row["advice_latency_ms_p99"] <= row["advice_latency_ms_max"]
+    assert row["flood_frames_sent"] >= 0.9 * 10_000 * 3 and 2 <= row["flood_steps"] <= 4
+    assert row["flood_advice_late_ms"] == pytest.approx(row["flood_advice_latency_ms_max"]
+                                                        - row["advice_latency_ms_median"], abs=0.11)
 
 
 def test_the_companion_with_the_mission_ssp_over_a_roadmap(tmp_path):
