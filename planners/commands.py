@@ -42,7 +42,8 @@ def run_bench_pomdp(args) -> int:
     options = PomdpBenchOptions(problems=tuple(dict.fromkeys(args.problem)), runs=args.runs,
                                 seconds_per_step=args.seconds_per_step, max_steps=args.max_steps,
                                 seed=args.seed, workers=args.workers, planners=tuple(dict.fromkeys(args.planners)),
-                                out=Path(args.out) if args.out else None, pomcp_runs=args.pomcp_runs)
+                                out=Path(args.out) if args.out else None, pomcp_runs=args.pomcp_runs,
+                                first_run=args.first_run)
     for line in run_pomdp_bench(options):
         print(json.dumps(line), flush=True)
     return 0
@@ -63,12 +64,24 @@ def _register_bench_pomdp(bench) -> None:
     p.add_argument("--pomcp-runs", type=_positive_int(), default=None,
                    help="POMCP's episodes when fewer than --runs (its RockSample episodes often run to "
                         "--max-steps, so they are the long ones; default: --runs)")
+    p.add_argument("--first-run", type=_non_negative_int, default=0,
+                   help="run only runs k >= this (default 0): splits one bench over several starts")
     p.add_argument("--workers", type=_positive_int(), default=2, help="worker processes (default 2)")
     p.add_argument("--planners", type=_planner_list, default=("abt", "pomcp"),
                    help="comma-separated planners among abt,pomcp (default abt,pomcp)")
     p.add_argument("--out", default=None,
                    help="folder for runs.jsonl: runs are appended as they finish and skipped on a restart")
     p.set_defaults(func=run_bench_pomdp)
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be at least 0, got {value}")
+    return value
 
 
 def _planner_list(text: str) -> tuple[str, ...]:

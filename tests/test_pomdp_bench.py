@@ -24,6 +24,8 @@ def test_abt_and_pomcp_of_a_run_share_the_true_state_and_seeds_differ():
                                                   (2, "abt"), (2, "pomcp")]
     fewer = run_keys(PomdpBenchOptions(problems=("tag",), runs=3, pomcp_runs=1))
     assert [(k.run, k.planner) for k in fewer] == [(0, "abt"), (0, "pomcp"), (1, "abt"), (2, "abt")]
+    later = run_keys(PomdpBenchOptions(problems=("tag",), runs=3, planners=("abt",), first_run=1))
+    assert [k.run for k in later] == [1, 2]
     problem = PROBLEMS["rocksample-7-8"].make()
     a, _ = true_state(problem, keys[0])
     b, _ = true_state(problem, keys[1])
@@ -80,6 +82,7 @@ def test_bench_prints_one_line_per_problem_and_resumes(tmp_path, capsys):
     (["--problem", "tag", "--planners", "abt,despot"], "--planners"),
     (["--problem", "rocksample-5-5"], "--problem"),
     (["--problem", "tag", "--seconds-per-step", "-1"], "--seconds-per-step"),
+    (["--problem", "tag", "--first-run", "-2"], "--first-run"),
 ])
 def test_bench_rejects_bad_flags_in_one_line(argv, flag, capsys):
     with pytest.raises(SystemExit) as exc:

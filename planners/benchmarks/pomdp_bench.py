@@ -34,6 +34,7 @@ class PomdpBenchOptions:
     planners: tuple[str, ...] = ("abt", "pomcp")
     out: Path | None = None       # DIR: runs.jsonl appended and resumed
     pomcp_runs: int | None = None  # POMCP's runs when fewer than `runs` (None: `runs`)
+    first_run: int = 0            # run only k >= first_run (split one bench over processes)
 
 
 def runs_of(options: PomdpBenchOptions, planner: str) -> int:
@@ -45,7 +46,7 @@ def runs_of(options: PomdpBenchOptions, planner: str) -> int:
 def run_keys(options: PomdpBenchOptions) -> list[RunKey]:
     # ABT and POMCP of one run are adjacent, so the two see about the same load.
     return [RunKey(p, planner, k, options.seed, options.seconds_per_step, options.max_steps)
-            for p in options.problems for k in range(options.runs) for planner in options.planners
+            for p in options.problems for k in range(options.first_run, options.runs) for planner in options.planners
             if k < runs_of(options, planner)]
 
 
