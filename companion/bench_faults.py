@@ -207,6 +207,10 @@ def _stop_companion(bench: Bench) -> tuple[int | None, str]:
     return bench.proc.returncode, err
 
 
+def _interrupted(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
 def check_args(args) -> None:
     window = 5.0 / args.speedup
     if args.budget > 0.5 * window:
@@ -228,6 +232,8 @@ def main_bench_faults(args) -> int:
     bench = Bench(args, world, out_dir)
     plan = schedule(matrix(), PREROLL_STEPS, args.speedup, args.recovery)
     hooks = ",".join(f.worker_fault(BOOT_OFFSET_STEP + start) for start, f in plan if f.worker_fault is not None)
+    # SIGTERM as Ctrl-C: either way the companion (in a session of its own) is stopped, not orphaned.
+    previous = signal.signal(signal.SIGTERM, _interrupted)
     bench.start_companion(out_dir, hooks)
     results: dict[str, dict] = {}
     boot_s = None
@@ -243,8 +249,14 @@ def main_bench_faults(args) -> int:
         code, err = _stop_companion(bench)
         print(f"sm2p bench faults: {exc} (companion exit {code}): {err.strip()[-2000:]}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        # The companion runs in its own session (the terminal's Ctrl-C does not reach it): stopped here,
+        # it writes its summary and closes its tlog in --out-dir.
+        _stop_companion(bench)
+        raise
     finally:
         bench.vehicle.close()
+        signal.signal(signal.SIGTERM, previous)
     bench.flying = False
     code, err = _stop_companion(bench)
     bench.tlog.read_new()
