@@ -18,8 +18,8 @@ class PublishedFigure:
 
 # ABT's settings, chosen by measurement on the same start states (README, "POMDP benchmarks"):
 # RockSample: the "mdp" leaf value (with the problem's legal actions) over the "hypothesis" one,
-# whose lower bound credits no later sensing and so senses everything first (+1.9 on 10 paired
-# runs at 1 s a step); the "mean" estimator ("max" kept checking, 29-58 steps an episode). Tag:
+# whose lower bound credits no later sensing and so senses everything first (+1.9, better on 9 of
+# 10 paired runs at 1 s a step); the "mean" estimator ("max" kept checking, 29-58 steps an episode). Tag:
 # the "hypothesis" leaf (4 a leaf) over "mdp", UCB 10 over 4. POMCP keeps the UCB constant and
 # depth of `sm2p bench abt` on RockSample.
 @dataclass(frozen=True)
