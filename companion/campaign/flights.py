@@ -270,8 +270,13 @@ def _port(stderr_path: Path) -> int | None:
 
 def tlog_track(path: Path, scenario: str) -> list[list[float]]:
     """The flown track from the SITL's tlog: the true state (SIM_STATE) when the SITL sends it, else the
-    reported GLOBAL_POSITION_INT of the autopilot; one point a step, in the scenario's local metres."""
+    reported GLOBAL_POSITION_INT of the autopilot; one point a step, in the scenario's local metres.
+
+    A step is dated by the autopilot's time_boot_ms (step k = time_boot_ms // 5000, the MAVLink
+    contract): the SITL sends SIM_STATE once a step, right after the step's first samples. Steps at
+    rest repeat a position and count all the same (a de-duplication of equal points lost them)."""
     import sm2p_dialect
+    from companion.telemetry import MS_PER_STEP
     from scenarios.geodesy import LocalFrame
     from scenarios.scenario import load_scenario
 
@@ -279,22 +284,27 @@ def tlog_track(path: Path, scenario: str) -> list[list[float]]:
         return []
     frame = LocalFrame.for_bounds(load_scenario(scenario).map.bounds())
     conn = sm2p_dialect.connection(str(path))
-    truth, reported = [], []
+    truth: dict[int, tuple] = {}
+    reported: dict[int, tuple] = {}
+    step = None
     try:
         while True:
             m = conn.recv_match()
             if m is None:
                 break
             kind = m.get_type()
-            if kind == "SIM_STATE":
-                truth.append((m.lat, m.lon))
-            elif kind == "GLOBAL_POSITION_INT" and m.get_srcSystem() == 1 and m.get_srcComponent() == 1:
-                reported.append((m.lat / 1e7, m.lon / 1e7))
+            from_autopilot = m.get_srcSystem() == 1 and m.get_srcComponent() == 1
+            if from_autopilot and getattr(m, "time_boot_ms", None) is not None:
+                step = int(m.time_boot_ms) // MS_PER_STEP
+            if kind == "SIM_STATE" and step is not None:
+                truth.setdefault(step, (m.lat, m.lon))
+            elif kind == "GLOBAL_POSITION_INT" and from_autopilot:
+                reported.setdefault(step, (m.lat / 1e7, m.lon / 1e7))
     finally:
         conn.close()
-    pts = truth or reported
-    dedup = [p for i, p in enumerate(pts) if i == 0 or p != pts[i - 1]]
-    if not dedup:
+    by_step = truth or reported
+    if not by_step:
         return []
-    n, e = frame.to_local([p[0] for p in dedup], [p[1] for p in dedup])
+    pts = [by_step[k] for k in sorted(by_step)]
+    n, e = frame.to_local([p[0] for p in pts], [p[1] for p in pts])
     return [[round(float(a), 1), round(float(b), 1)] for a, b in zip(n, e)]
