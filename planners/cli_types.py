@@ -5,14 +5,22 @@ import argparse
 import math
 
 
-def positive_int(text: str) -> int:
+def whole_number_at_least(low: int, text: str) -> int:
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    if value < low:
+        raise argparse.ArgumentTypeError(f"must be at least {low}, got {value}")
     return value
+
+
+def positive_int(text: str) -> int:
+    return whole_number_at_least(1, text)
+
+
+def non_negative_int(text: str) -> int:
+    return whole_number_at_least(0, text)
 
 
 def positive_float(text: str) -> float:

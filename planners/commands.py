@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from planners.cli_types import positive_int
+from planners.cli_types import non_negative_int, positive_int
 
 
 def _positive_int():
@@ -64,7 +64,7 @@ def _register_bench_pomdp(bench) -> None:
     p.add_argument("--pomcp-runs", type=_positive_int(), default=None,
                    help="POMCP's episodes when fewer than --runs (its RockSample episodes often run to "
                         "--max-steps, so they are the long ones; default: --runs)")
-    p.add_argument("--first-run", type=_non_negative_int, default=0,
+    p.add_argument("--first-run", type=non_negative_int, default=0,
                    help="run only runs k >= this (default 0): splits one bench over several starts")
     p.add_argument("--workers", type=_positive_int(), default=2, help="worker processes (default 2)")
     p.add_argument("--planners", type=_planner_list, default=("abt", "pomcp"),
@@ -72,16 +72,6 @@ def _register_bench_pomdp(bench) -> None:
     p.add_argument("--out", default=None,
                    help="folder for runs.jsonl: runs are appended as they finish and skipped on a restart")
     p.set_defaults(func=run_bench_pomdp)
-
-
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be at least 0, got {value}")
-    return value
 
 
 def _planner_list(text: str) -> tuple[str, ...]:

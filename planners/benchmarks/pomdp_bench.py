@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -147,15 +146,11 @@ def problem_line(name: str, options: PomdpBenchOptions, records: list[RunRecord]
 
 
 def machine() -> str:
-    model = platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{model}, {os.cpu_count()} logical CPUs"
+    """The CPU and its logical count, as `planners.roadmap.bench.machine` reads them."""
+    from planners.roadmap.bench import machine as machine_info
+
+    info = machine_info()
+    return f"{info['cpu']}, {info['cores']} logical CPUs"
 
 
 def run_pomdp_bench(options: PomdpBenchOptions) -> list[dict]:

@@ -151,7 +151,7 @@ class TagPolicyModel(pomdp_py.RolloutPolicy):
         return self.table[state.rob * self.n + state.opp]
 
     def probability(self, action, state, **kwargs):
-        raise NotImplementedError
+        raise NotImplementedError("POMCP only samples its rollout policy")
 
 
 def make_agent(problem: Tag, particles: list[TagState],
