@@ -128,3 +128,45 @@ def test_a_failed_landing_records_why(world1):
     _, reward, outcome = run._truth_step(Action.LAND, zone, 7)
     assert outcome == "land_failed" and reward == MissionOptions().pomdp.rewards.land_failure
     assert run.events[-1].startswith("t=7: land failed:") and "25.0 m/s" in run.events[-1]
+
+
+def _spy_decisions(run):
+    """(truth, belief mean, decision) at every step of `run`."""
+    seen, decide = [], run.agent.decide
+
+    def spy(changed=False, zones=(), truth=None):
+        decision = decide(changed, zones, truth=truth)
+        seen.append((run.truth.copy(), run.belief.mean(), decision))
+        return decision
+    run.agent.decide = spy
+    return seen
+
+
+def _steered_on(states, seen) -> list[bool]:
+    return [int(d.planner.problem.controller_actions(s[None, :])[0]) == int(d.action) for s, d in zip(states, seen)]
+
+
+@pytest.mark.parametrize("perfect", [True, False])
+def test_perfect_information_steers_the_controller_on_the_true_state(world1, perfect):
+    """--perfect-information: every action is the controller's at the true state; without it, at the
+    belief mean (the two differ somewhere in the first 60 steps, so either assertion can fail)."""
+    options = MissionOptions(**FAST, controller_only=True, perfect_information=perfect, max_steps=60)
+    run = MissionRun(world1, options, seed=0, run=0)
+    seen = _spy_decisions(run)
+    run.fly()
+    decisions = [d for _, _, d in seen]
+    on_truth = _steered_on([t for t, _, _ in seen], decisions)
+    on_mean = _steered_on([m for _, m, _ in seen], decisions)
+    assert len(seen) >= 40
+    if perfect:
+        assert all(on_truth) and not all(on_mean)
+    else:
+        assert all(on_mean) and not all(on_truth)
+
+
+def test_perfect_information_needs_the_controller_baseline(tmp_path):
+    with pytest.raises(ValueError, match="controller_only"):
+        MissionOptions(perfect_information=True)
+    bad = subprocess.run([sys.executable, "-m", "companion.cli", "plan", "--scenario", "1", "--perfect-information",
+                          "--out", str(tmp_path / "x.jsonl")], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "--perfect-information" in bad.stderr and "Traceback" not in bad.stderr

@@ -125,7 +125,9 @@ class MissionAgent:
         self.planner, self._planner_key, self._next_index = None, None, None
 
     # ----- one step ----------------------------------------------------------------------------
-    def decide(self, changed: bool = False, zones=()) -> Decision:
+    def decide(self, changed: bool = False, zones=(), truth: np.ndarray | None = None) -> Decision:
+        """The mission action from the belief and the trajectory action: ABT's, or with
+        controller_only the controller's at the belief mean (at `truth` when it is given)."""
         o = self.options
         advice = self.guide.mission_action(self.belief.particles)
         previous = self.mission_action
@@ -139,7 +141,7 @@ class MissionAgent:
         if zones and not fresh:
             planner.apply_change(ZoneChange(tuple(zones)))
         if o.controller_only:
-            mean = self.belief.mean()
+            mean = self.belief.mean() if truth is None else np.asarray(truth, dtype=np.float64)
             env_action = int(planner.problem.controller_actions(mean[None, :])[0])
             index = planner.problem.action_index(env_action)
         elif fresh or changed or self._next_index is None:

@@ -46,6 +46,9 @@ def register(subparsers, positive_int, positive_float) -> None:
                         "plans for S seconds a step, so use at most one job per core")
     p.add_argument("--controller-only", action="store_true",
                    help="baseline: fly the rollout controller on the belief mean, no ABT")
+    p.add_argument("--perfect-information", action="store_true",
+                   help="with --controller-only: the controller flies on the true state (the bound of what it "
+                        "can do with perfect information; the mission planner still reads the belief)")
     p.set_defaults(func=run_plan)
 
 
@@ -55,6 +58,8 @@ def _check(args) -> Path:
     for flag, value in (("--terrain", args.terrain), ("--roadmap", args.roadmap)):
         if value is not None and not Path(value).is_file():
             raise UserError(f"{flag} {value}: file not found")
+    if args.perfect_information and not args.controller_only:
+        raise UserError("--perfect-information: only with --controller-only (ABT plans on the belief)")
     name = Path(args.scenario).stem if args.scenario not in SHIPPED else f"scenario{args.scenario}"
     out = Path(args.out) if args.out else Path(f"plan-{name}-seed{args.seed}.jsonl")
     if not out.parent.is_dir():
@@ -77,6 +82,7 @@ def run_plan(args: argparse.Namespace) -> int:
     roadmap_s = guide.pop("roadmap_s", 0.0)
     options = MissionOptions(budget_s=None if args.episodes else args.budget, budget_episodes=args.episodes,
                              max_steps=args.max_steps, controller_only=args.controller_only,
+                             perfect_information=args.perfect_information,
                              belief=BeliefConfig(num_particles=args.particles), **guide)
     results = []
     t0 = time.perf_counter()
@@ -109,7 +115,8 @@ def run_plan(args: argparse.Namespace) -> int:
             "roadmap": options.roadmap_label, "roadmap_seed": guide.get("roadmap_seed"),
             "mission_solver": guide.get("mission_solver"), "roadmap_s": roadmap_s,
             "budget_s": None if args.episodes else args.budget, "episodes_per_step_budget": args.episodes,
-            "seed": args.seed, "jobs": args.jobs, **summary, "seconds": round(time.perf_counter() - t0, 1), "results_file": str(out),
+            "seed": args.seed, "jobs": args.jobs, "controller_only": args.controller_only,
+            "perfect_information": args.perfect_information, **summary, "seconds": round(time.perf_counter() - t0, 1), "results_file": str(out),
             "interrupted": interrupted}
     if results:
         print(f"success {summary['success_rate']:.1%} of {summary['runs']} | mean steps {summary['mean_steps']:.1f} | "

@@ -53,6 +53,9 @@ class MissionOptions:
     belief: BeliefConfig = field(default_factory=lambda: BeliefConfig(num_particles=2000))
     online: OnlineConfig = field(default_factory=OnlineConfig)
     controller_only: bool = False         # baseline: fly the rollout controller on the belief mean
+    # ... on the true state instead (with controller_only): perfect information, the bound of what
+    # the controller can do; the mission planner still reads the belief.
+    perfect_information: bool = False
     guide_kind: str = "roadmap"           # "roadmap" (the SSP over SPARS, the paper's) or "straight" (baseline)
     roadmap: object | None = None         # a planners.roadmap.Roadmap (None: the cache's graph of roadmap_seed)
     roadmap_seed: int = 0                 # the roadmap's seed when it comes from the cache (paper: seeds 0-9)
@@ -67,6 +70,10 @@ class MissionOptions:
     region_mode: str = "mass"             # the belief's mission region: "mass" or "mean" (paper)
     exact_collisions: bool = True         # truth by fcl/shapely (False: the compiled batch check)
     trace: bool = False                   # keep one record per step in MissionRun.trace
+
+    def __post_init__(self) -> None:
+        if self.perfect_information and not self.controller_only:
+            raise ValueError("MissionOptions: perfect_information is a controller_only baseline (ABT plans on the belief)")
 
     def budget(self) -> Budget:
         if self.budget_episodes is not None:
@@ -247,7 +254,7 @@ class MissionRun:
         try:
             for t in range(self.max_steps):
                 zones, changed = self._events(t) if t > 0 else ([], False)
-                decision = agent.decide(changed, zones)
+                decision = agent.decide(changed, zones, truth=self.truth if o.perfect_information else None)
                 mission_action, planner, env_action = decision.mission_action, decision.planner, decision.action
                 if t == last_announcement:
                     self.victim_chosen = mission_action.victim
