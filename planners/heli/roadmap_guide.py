@@ -196,9 +196,11 @@ class RoadmapGuide:
         pts[1:-1, 2] = ground   # inner points ask for terrain clearance only (the leg table adds it)
         return pull_taut(self.world, pts, ceiling_m, self.steering, zones, self.legs.zone_check_m)
 
-    def _route_for(self, particles: np.ndarray) -> Route:
+    def _route_for(self, particles: np.ndarray, state=None) -> Route:
+        """The current route (read again from the newest policy when it is stale); `state` is the
+        particles' mission state when the caller has it (it costs a region query of every particle)."""
         self._take_newest()
-        state = self.mission_state(particles)
+        state = self.mission_state(particles) if state is None else state
         objective = self.objective(state)
         reason = self._stale_reason(self._route, objective, particles)
         if reason is not None:
@@ -229,9 +231,9 @@ class RoadmapGuide:
 
     # ----- MissionGuide ------------------------------------------------------------------------
     def mission_action(self, particles: np.ndarray) -> MissionAction:
-        route = self._route_for(particles)
-        action = route.guide.mission_action(particles)
         state = self.mission_state(particles)
+        route = self._route_for(particles, state)
+        action = route.guide.mission_action(particles)
         sid = self.snapshot.problem.encode(state)
         detail = {"ssp_region": state.vertex, "fuel_kg": state.fuel_kg, "ceiling_m": state.ceiling_m,
                   "expected_cost_s": float(self.snapshot.policy.value[sid]), "policy_version": self.policy_version,
@@ -259,7 +261,7 @@ class RoadmapGuide:
         from shapely.geometry import LineString, Point
 
         state = self.mission_state(particles)
-        path = list(self._route_for(particles).objective.to_objective)
+        path = list(self._route_for(particles, state).objective.to_objective)
         if len(path) < 2:
             return None
         if state.vertex in path[:-1]:
