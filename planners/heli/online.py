@@ -118,6 +118,9 @@ class OnlinePlanner:
         self.last_land_value = float("nan")  # Q(b, land) at the last decision of the landing problem
         self._threads: list[threading.Thread] = []
         self._stop = threading.Event()
+        # The workers wait for this before working: started one after the other, the second would
+        # wait for the GIL the first holds while it works (up to the 5 ms switch interval a step).
+        self._go = threading.Event()
         self._action: int | None = None
         self._timing = StepTiming()
         self._errors: list[PlannerThreadError] = []
@@ -197,12 +200,15 @@ class OnlinePlanner:
         policy_thread = threading.Thread(target=self._guarded, args=("policy", self._improve, self._action, budget),
                                          name="abt-improve", daemon=True)
         self._threads = [belief_thread, policy_thread]
+        self._go.clear()
         for t in self._threads:
             t.start()
+        self._go.set()
 
     def _guarded(self, thread: str, work, *args) -> None:
         """A worker thread's body: an exception is kept for the decision loop (and stops the other
         worker early) instead of dying with the thread."""
+        self._go.wait()
         try:
             if self.config.worker_hook is not None:
                 self.config.worker_hook(thread)
