@@ -184,6 +184,8 @@ def test_keys_name_every_dimension_and_plans_cover_them_once(tmp_path):
     (["campaign", "--guide", "straight", "--graphs", "3"], "--graphs 3: the straight-line guide has no roadmap"),
     (["campaign", "--workers", "2", "--scheduler", "tcp://127.0.0.1:1"], "--scheduler: use either --workers"),
     (["campaign", "--via", "carrier-pigeon"], "argument --via"),
+    (["campaign", "--pilot-deviation", "0.1"], "--pilot-deviation: only with --via mavlink"),
+    (["campaign", "--via", "mavlink", "--pilot-delay", "1.5"], "--pilot-delay 1.5: a probability must be within [0, 1]"),
 ])
 def test_user_errors_are_one_line_exit_2(capsys, tmp_path, argv, needle):
     try:
@@ -203,6 +205,35 @@ def test_another_configuration_in_the_same_folder_is_one_line_exit_2(capsys, tmp
     assert err[0] == (f"sm2p campaign: error: --out {tmp_path}: holds a campaign of another configuration "
                       f"(particles: 300 there, 200 here); use another --out")
     assert not (tmp_path / "runs.jsonl").exists() or os.path.getsize(tmp_path / "runs.jsonl") == 0
+
+
+def test_a_folder_older_than_the_pilot_settings_resumes_with_the_default_pilot_only(tmp_path):
+    """campaign.json written before the pilot keys existed: the same configuration with the pilot who
+    always follows resumes, a deviating pilot is another configuration."""
+    old = {k: v for k, v in Settings(via="mavlink").to_dict().items() if not k.startswith("pilot")}
+    (tmp_path / "campaign.json").write_text(json.dumps({"schema": "sm2p.campaign/1", "settings": old}))
+    RunStore(tmp_path, Settings(via="mavlink")).close()
+    with pytest.raises(UserError, match=r"pilot_deviation: 0.0 there, 0.2 here"):
+        RunStore(tmp_path, Settings(via="mavlink", pilot_deviation=0.2))
+
+
+def test_the_pilot_reaches_sm2p_fly_and_the_report(tmp_path):
+    """The flight's command line, read back by `sm2p fly`'s own parser, carries the folder's pilot; the
+    report says which pilot flew."""
+    from companion.campaign.config import RunSpec
+    from companion.campaign.flights import fly_command
+    from companion.cli import build_parser
+
+    settings = Settings(via="mavlink", pilot_deviation=0.2, pilot_delay=0.05)
+    spec = RunSpec("s1-g0-r3-50ep-mass", "1", 0, 3, Budget("ep", 50.0), "mass", settings, str(tmp_path))
+    cmd = fly_command(spec)
+    args = build_parser().parse_args(cmd[cmd.index("fly"):])
+    assert (args.pilot_deviation, args.pilot_delay, args.seed, args.episodes) == (0.2, 0.05, 3, 50)
+    plain = fly_command(RunSpec(spec.key, "1", 0, 3, Budget("ep", 50.0), "mass", Settings(via="mavlink"), str(tmp_path)))
+    assert not any(a.startswith("--pilot") for a in plain)
+    line = tables.settings_line(settings.to_dict())
+    assert "another action w.p. 0.2, the previous advice w.p. 0.05" in line
+    assert "the advice flown as given" in tables.settings_line(Settings().to_dict())
 
 
 def test_bench_overheads_split_a_runs_time_by_hand():

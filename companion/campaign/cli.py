@@ -41,6 +41,10 @@ def _add_run_args(p, scenarios_default: str, graphs_default: int, runs_default: 
                         "no graphs)")
     p.add_argument("--mission-solver", choices=("sweep", "ssipp", "ssipp-hroc"), default="sweep",
                    help="mission SSP solver (default sweep)")
+    p.add_argument("--pilot-deviation", type=float, default=0.0, metavar="P",
+                   help="--via mavlink: the SITL's pilot flies another action than advised with probability P")
+    p.add_argument("--pilot-delay", type=float, default=0.0, metavar="P",
+                   help="--via mavlink: the SITL's pilot flies the previous step's advice with probability P")
     p.add_argument("--particles", type=_positive_int, default=2000, metavar="N", help="belief particles (default 2000)")
     p.add_argument("--max-steps", type=_positive_int, default=None, metavar="N",
                    help="step limit (default: the scenario's)")

@@ -63,13 +63,18 @@ class Settings:
     max_steps: int | None = None
     terrain: str | None = None           # absolute path of the terrain file (None: the scenario's / embedded)
     terrain_sha256: str | None = None    # its content
+    # The SITL's pilot (--via mavlink): another action than advised, the previous step's advice.
+    pilot_deviation: float = 0.0
+    pilot_delay: float = 0.0
 
     def to_dict(self) -> dict:
         return asdict(self)
 
     def differences(self, other: dict) -> list[str]:
-        mine = self.to_dict()
-        return [f"{k}: {other.get(k)!r} there, {mine[k]!r} here" for k in mine if other.get(k) != mine[k]]
+        """What differs from a folder's configuration; a key the folder predates has its default."""
+        mine, defaults = self.to_dict(), Settings().to_dict()
+        return [f"{k}: {other.get(k, defaults[k])!r} there, {mine[k]!r} here" for k in mine
+                if other.get(k, defaults[k]) != mine[k]]
 
 
 @dataclass(frozen=True)
@@ -172,6 +177,19 @@ def parse_regions(text: str) -> tuple[str, ...]:
     return tuple(items)
 
 
+def parse_pilot(args) -> dict:
+    """The SITL pilot's probabilities (--via mavlink only: the model loop flies the advice as given)."""
+    pilot = {"pilot_deviation": getattr(args, "pilot_deviation", 0.0) or 0.0,
+             "pilot_delay": getattr(args, "pilot_delay", 0.0) or 0.0}
+    for key, p in pilot.items():
+        flag = "--" + key.replace("_", "-")
+        if not 0.0 <= p <= 1.0:
+            raise UserError(f"{flag} {p:g}: a probability must be within [0, 1]")
+        if p > 0 and args.via != "mavlink":
+            raise UserError(f"{flag}: only with --via mavlink (the SITL's pilot; --via model flies the advice as given)")
+    return pilot
+
+
 def file_sha256(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as fh:
@@ -205,8 +223,10 @@ def plan_from_args(args) -> Plan:
         raise UserError("--scheduler: use either --workers (a local cluster) or --scheduler (a running one)")
     budgets = parse_budgets(args.budget, args.budgets, args.episodes)
     terrain, sha = resolve_terrain(args.terrain)
+    pilot = parse_pilot(args)
     settings = Settings(via=args.via, guide=args.guide, mission_solver=args.mission_solver,
-                        particles=args.particles, max_steps=args.max_steps, terrain=terrain, terrain_sha256=sha)
+                        particles=args.particles, max_steps=args.max_steps, terrain=terrain, terrain_sha256=sha,
+                        **pilot)
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)

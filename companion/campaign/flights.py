@@ -220,6 +220,10 @@ def fly_command(spec: RunSpec) -> list[str]:
         cmd += ["--terrain", s.terrain]
     if s.max_steps:
         cmd += ["--max-steps", str(s.max_steps)]
+    if s.pilot_deviation:
+        cmd += ["--pilot-deviation", repr(s.pilot_deviation)]
+    if s.pilot_delay:
+        cmd += ["--pilot-delay", repr(s.pilot_delay)]
     return cmd
 
 

@@ -216,6 +216,18 @@ TITLES = {
 }
 
 
+def settings_line(settings: dict) -> str:
+    """The folder's configuration in one line (what every run shares besides its key)."""
+    if settings.get("via") == "mavlink":
+        pilot = (f"pilot: another action w.p. {settings.get('pilot_deviation', 0.0):g}, the previous advice w.p. "
+                 f"{settings.get('pilot_delay', 0.0):g}")
+    else:
+        pilot = "the advice flown as given"
+    terrain = settings.get("terrain") or "each scenario's own (embedded for the shipped ones)"
+    return (f"Configuration: via {settings.get('via')}, guide {settings.get('guide')}, mission solver "
+            f"{settings.get('mission_solver')}, {settings.get('particles')} particles, terrain {terrain}, {pilot}.")
+
+
 def write_all(records, out_dir: Path, method: str = "t") -> dict[str, str]:
     """Every table as DIR/<name>.md and DIR/<name>.csv, and DIR/report.md with all of them; returns the
     Markdown by name."""
@@ -240,6 +252,8 @@ def write_all(records, out_dir: Path, method: str = "t") -> dict[str, str]:
     report = [f"# Campaign: {len(records)} runs\n",
               f"Intervals: 95 %; Wilson for rates, {ci} for means. The paper's figures: 10 graphs x 100 runs, "
               f"5 s a step (graph g = roadmap seed g - 1). Δ = ours - paper.\n"]
+    if records:
+        report.append(settings_line(records[0].get("settings") or {}) + "\n")
     report += [f"## {TITLES[name]}\n\n{md[name]}" for name in md]
     write_atomic(out_dir / "report.md", "\n".join(report))
     return md
