@@ -52,10 +52,12 @@ def test_repair_is_cheaper_than_rebuilding_to_the_same_episodes():
     repair_seconds = time.perf_counter() - t0
     fresh = ABTPlanner(changed, planner.config, rng=np.random.default_rng(1), root_particles=planner.root_particles)
     t0 = time.perf_counter()
-    fresh.improve(Budget(episodes=planner.num_episodes))
+    rebuilt = fresh.improve(Budget(episodes=planner.num_episodes))
     rebuild_seconds = time.perf_counter() - t0
     assert report.seconds <= repair_seconds
-    assert repair_seconds < 0.7 * rebuild_seconds, (repair_seconds, rebuild_seconds)
+    # The work, counted in generative-model steps (tree and rollouts): a count, not a timing, so a
+    # loaded machine cannot fail it; the seconds are printed (timings are the benchmarks').
+    assert 0 < report.model_steps < 0.7 * rebuilt.model_steps, (report.model_steps, rebuilt.model_steps)
     print(f"repair {repair_seconds:.3f} s for {report.episodes_affected} episodes; "
           f"rebuild {rebuild_seconds:.3f} s for {fresh.num_episodes}")
 
