@@ -106,6 +106,7 @@ def test_likelihood_matches_the_sensor():
     assert rs.observation_likelihood(states[:1], np.array([rules.NORTH]), np.array([1.0]))[0] == 0.0
 
 
+@pytest.mark.slow
 def test_abt_collects_rocks_and_exits():
     """A short budget (4000 episodes a step, ~0.15 s, TAPIR's greedy-tour leaf heuristic) must
     beat exiting at once (10 * 0.95^6 = 7.4) clearly, sampling good rocks and hardly any bad
