@@ -145,33 +145,40 @@ def _prism(horizontal, alt, floor, ceil):
     return np.hypot(max(horizontal, 0.0), max(vertical, 0.0))
 
 
+@njit(cache=True, fastmath=FASTMATH, inline="always")
+def zone_clearance_one(n, e, h, circles, verts, offsets, limits, boxes, margin):
+    """Distance from one point to the nearest packed zone (negative inside); a polygon whose
+    bounding box lies farther than `margin` counts with that box distance."""
+    best = np.inf
+    for c in range(circles.shape[0]):
+        d = _prism(np.hypot(n - circles[c, 0], e - circles[c, 1]) - circles[c, 2], h, circles[c, 3], circles[c, 4])
+        best = min(best, d)
+    for p in range(offsets.shape[0] - 1):
+        box_gap = max(boxes[p, 0] - n, n - boxes[p, 2], boxes[p, 1] - e, e - boxes[p, 3], 0.0)
+        if box_gap > margin:
+            best = min(best, box_gap)
+            continue
+        lo, hi = offsets[p], offsets[p + 1]
+        inside = False
+        dmin = np.inf
+        for i in range(lo, hi):
+            j = i + 1 if i + 1 < hi else lo
+            an, ae, bn, be = verts[i, 0], verts[i, 1], verts[j, 0], verts[j, 1]
+            if (ae > e) != (be > e):  # ray cast along +north
+                if n < an + (e - ae) * (bn - an) / (be - ae):
+                    inside = not inside
+            dn, de = bn - an, be - ae
+            L = dn * dn + de * de
+            t = 0.0 if L <= 0 else min(max(((n - an) * dn + (e - ae) * de) / L, 0.0), 1.0)
+            dmin = min(dmin, np.hypot(n - an - t * dn, e - ae - t * de))
+        best = min(best, _prism(-dmin if inside else dmin, h, limits[p, 0], limits[p, 1]))
+    return best
+
+
 @njit(cache=True, fastmath=FASTMATH)
 def zone_clearance(points, circles, verts, offsets, limits, boxes, margin):
     out = np.full(points.shape[0], np.inf)
     for k in range(points.shape[0]):
-        n, e, h = points[k, 0], points[k, 1], points[k, 2]
-        best = np.inf
-        for c in range(circles.shape[0]):
-            d = _prism(np.hypot(n - circles[c, 0], e - circles[c, 1]) - circles[c, 2], h, circles[c, 3], circles[c, 4])
-            best = min(best, d)
-        for p in range(offsets.shape[0] - 1):
-            box_gap = max(boxes[p, 0] - n, n - boxes[p, 2], boxes[p, 1] - e, e - boxes[p, 3], 0.0)
-            if box_gap > margin:
-                best = min(best, box_gap)
-                continue
-            lo, hi = offsets[p], offsets[p + 1]
-            inside = False
-            dmin = np.inf
-            for i in range(lo, hi):
-                j = i + 1 if i + 1 < hi else lo
-                an, ae, bn, be = verts[i, 0], verts[i, 1], verts[j, 0], verts[j, 1]
-                if (ae > e) != (be > e):  # ray cast along +north
-                    if n < an + (e - ae) * (bn - an) / (be - ae):
-                        inside = not inside
-                dn, de = bn - an, be - ae
-                L = dn * dn + de * de
-                t = 0.0 if L <= 0 else min(max(((n - an) * dn + (e - ae) * de) / L, 0.0), 1.0)
-                dmin = min(dmin, np.hypot(n - an - t * dn, e - ae - t * de))
-            best = min(best, _prism(-dmin if inside else dmin, h, limits[p, 0], limits[p, 1]))
-        out[k] = best
+        out[k] = zone_clearance_one(points[k, 0], points[k, 1], points[k, 2], circles, verts, offsets, limits,
+                                    boxes, margin)
     return out

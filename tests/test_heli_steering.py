@@ -188,3 +188,63 @@ def test_at_rest_closer_than_a_hop_the_controller_creeps_on_the_noise_and_lands(
                 break
             x = lp.model.step(x, a, rng)
     assert len(landed) >= 15 and all(ok for _, ok in landed)
+
+
+def _heading_north_at(world, north, east, speed):
+    ground = float(max(world.terrain.surface(n, east) for n in np.arange(north, 600.0, 50.0)))
+    h = ground + 100.0
+    assert h < 550.0, "the test needs a path below the test circle's 600 m ceiling"
+    return make_state(north, east, h, 0.0, speed, 80.0, 800.0)
+
+
+def test_the_controller_brakes_for_a_no_fly_zone_it_could_not_stop_short_of_a_step_later(world):
+    """The fixture's circle (centre (1000, -3000), radius 400: its south edge at north 600), heading
+    north at 60 m/s: braking from the next step flies 300 + 300 + 200 + 100 = 900 m (eq. 2 moves at
+    the old speed), so 700 m short of the edge the controller brakes now, and 1,600 m short it does
+    what it does without the zone (hand computation). At rest 30 m short it holds (any other action
+    creeps forward on the speed noise); 200 m short it is free to move."""
+    guide = StraightLineGuide.plan(world, world.start_state, [0], room=1)
+    nav = HeliPOMDP(world, guide.table(guide.mission_action(world.start_state[None, :])))
+    keep = nav.model.vehicle.radius_m + nav.steering.zone_keep_m
+    assert 700.0 - keep < 900.0 < 1600.0 - keep
+    near, far = _heading_north_at(world, -100.0, -3000.0, 60.0), _heading_north_at(world, -1000.0, -3000.0, 60.0)
+    rest_near, rest_far = _heading_north_at(world, 570.0, -3000.0, 0.0), _heading_north_at(world, 400.0, -3000.0, 0.0)
+    with_zone = nav.controller_actions(np.array([near, far, rest_near, rest_far]))
+    world.zones.set_active("test circle", False)
+    try:
+        nav.refresh_zones()
+        without = nav.controller_actions(np.array([near, far, rest_near, rest_far]))
+    finally:
+        world.zones.set_active("test circle", True)
+        nav.refresh_zones()
+    assert with_zone[0] == Action.DECELERATE and without[0] != Action.DECELERATE
+    assert with_zone[1] == without[1]
+    assert with_zone[2] == Action.DECELERATE and without[2] != Action.DECELERATE
+    assert with_zone[3] == without[3]
+
+
+def test_flown_at_a_no_fly_zone_on_the_way_to_its_target_the_controller_stays_outside_it(world):
+    """Deterministic, at 60 m/s, 1,200 m short of the circle (the zone placement's distance) on the
+    straight line from the circle's far side to the guide's target, heading along it: without the zone
+    the controller flies that line through where the zone is; with it, it never comes within the
+    collision radius of the zone."""
+    guide = StraightLineGuide.plan(world, world.start_state, [0], room=1)
+    nav = HeliPOMDP(world, guide.table(guide.mission_action(world.start_state[None, :])))
+    centre = np.array([1000.0, -3000.0])
+    target = nav.table.targets[int(np.argmin(np.hypot(*(nav.table.sites[:, :2] - centre).T)))][:2]
+    u = (target - centre) / np.linalg.norm(target - centre)
+    start = centre - (400.0 + 1200.0) * u
+    path = start + np.outer(np.linspace(0.0, 2800.0, 57), u)
+    h = float(world.terrain.surface(path[:, 0], path[:, 1]).max()) + 100.0
+    assert h < 550.0, "the test needs a path below the circle's 600 m ceiling"
+    s = make_state(start[0], start[1], h, float(np.arctan2(u[1], u[0])), 60.0, 80.0, 800.0)
+    states, _ = fly_deterministic(nav, s, 25)
+    assert world.zones.clearance(np.ascontiguousarray(states[:, :3])).min() >= nav.model.vehicle.radius_m
+    world.zones.set_active("test circle", False)
+    try:
+        nav.refresh_zones()
+        free, _ = fly_deterministic(nav, s, 25)
+    finally:
+        world.zones.set_active("test circle", True)
+        nav.refresh_zones()
+    assert world.zones.clearance(np.ascontiguousarray(free[:, :3])).min() < 0.0

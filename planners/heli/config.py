@@ -77,7 +77,8 @@ class HeliPOMDPConfig:
 # Indices into the packed float array of `SteeringParams.packed` (numba kernels read it).
 (S_DT, S_VMAX, S_ACCEL, S_CLIMB, S_TURN, S_RADIUS, S_CRUISE_CLEAR, S_FINAL_CLEAR, S_FINAL_RADIUS,
  S_LOOKAHEAD, S_SAMPLE, S_HEADING_TOL, S_ALT_TOL, S_SPEED_TOL, S_LAND_AGL, S_LAND_SPEED, S_SAFETY_CLEAR,
- S_STOP_TURN, S_CRUISE_SPEED, S_FINAL_FLOOR, S_FINAL_FLOOR_RADIUS, S_CREEP, S_SLOW_HOPS, S_COUNT) = range(24)
+ S_STOP_TURN, S_CRUISE_SPEED, S_FINAL_FLOOR, S_FINAL_FLOOR_RADIUS, S_CREEP, S_SLOW_HOPS, S_ZONE_KEEP,
+ S_COUNT) = range(25)
 
 
 @dataclass(frozen=True)
@@ -118,6 +119,10 @@ class SteeringParams:
     # (a 20-degree step) then misses by at most d sin 10 deg with d a few hundred metres, not the
     # 100 m of a correction made where braking from 60 m/s must begin (600 m out).
     slow_approach_hops: int = 2
+    # Active no-fly zones: the controller brakes while braking still stops this far (beyond the
+    # collision sphere) from every zone on its heading, and at rest holds (decelerate: no speed noise)
+    # rather than creep on the noise toward one within two creep steps.
+    zone_keep_m: float = 50.0
 
     def packed(self, vehicle: VehicleParams) -> np.ndarray:
         p = np.zeros(S_COUNT)
@@ -144,4 +149,5 @@ class SteeringParams:
         p[S_FINAL_FLOOR_RADIUS] = self.final_floor_radius_m
         p[S_CREEP] = self.creep_speed_mps
         p[S_SLOW_HOPS] = self.slow_approach_hops
+        p[S_ZONE_KEEP] = self.zone_keep_m
         return p

@@ -145,12 +145,13 @@ def step_kernel(states, actions, action_ids, rates, ctrl_sigma, obs_sigma, rng, 
 def policy_one(states, k, Q, W, L, G, P):
     """The rollout policy at row k: the region's target, then the steering controller (Action value)."""
     z, zn0, ze0, zcell = W[0], W[1], W[2], W[3]
+    circ, verts, offs, lims, boxes = W[11], W[12], W[13], W[14], W[15]
     lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy = L
     sites, targets, landing, ctg = G
     i, _ = nearest_site(sites, Q[Q_METRIC_3D] > 0.5, states[k, 0], states[k, 1], states[k, 2])
     return steer_one(states[k, 0], states[k, 1], states[k, 2], states[k, 3], states[k, 4],
                      targets[i, 0], targets[i, 1], targets[i, 2], landing[i], Q[Q_CAN_LAND] > 0.5, Q[Q_CAPTURE],
-                     z, zn0, ze0, zcell, lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, P)
+                     z, zn0, ze0, zcell, lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, circ, verts, offs, lims, boxes, P)
 
 
 @njit(cache=True, nogil=True)

@@ -26,12 +26,13 @@ from numba import njit
 
 from planners.heli.config import (S_ACCEL, S_ALT_TOL, S_CLIMB, S_CREEP, S_CRUISE_CLEAR, S_CRUISE_SPEED, S_DT,
                                   S_FINAL_CLEAR, S_FINAL_FLOOR, S_FINAL_FLOOR_RADIUS, S_FINAL_RADIUS,
-                                  S_HEADING_TOL, S_LAND_AGL, S_LAND_SPEED,
+                                  S_HEADING_TOL, S_LAND_AGL, S_LAND_SPEED, S_RADIUS,
                                   S_LOOKAHEAD, S_SAFETY_CLEAR, S_SAMPLE, S_SLOW_HOPS, S_SPEED_TOL, S_STOP_TURN,
                                   S_TURN,
-                                  S_VMAX)
+                                  S_VMAX, S_ZONE_KEEP)
 from scenarios.jit import FASTMATH
 from scenarios.lz_locator import _row_at
+from scenarios.no_fly import zone_clearance_one
 from scenarios.terrain import bilinear_at
 
 ACCELERATE, DECELERATE, CLIMB, DESCEND, TURN_LEFT, TURN_RIGHT, HOLD, LAND = range(8)
@@ -95,6 +96,23 @@ def envelope(n, e, h, yaw, step, reach, sample, floor_clear, dh_step, z, zn0, ze
 
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")
+def zone_on_heading(n, e, h, yaw, reach, keep, circ, verts, offs, lims, boxes):
+    """True when the straight path along `yaw` out to `reach` comes within `keep` of an active
+    no-fly zone (sampled every keep / 2 metres, so no crossing slips between two samples)."""
+    if circ.shape[0] + offs.shape[0] - 1 <= 0:
+        return False
+    c = np.cos(yaw)
+    s = np.sin(yaw)
+    step = 0.5 * keep
+    x = 0.0
+    while x <= reach + step:
+        if zone_clearance_one(n + x * c, e + x * s, h, circ, verts, offs, lims, boxes, keep) < keep:
+            return True
+        x += step
+    return False
+
+
+@njit(cache=True, fastmath=FASTMATH, inline="always")
 def creep(n, e, h, v, along, alt_err, alt_tol, agl, floor_clear, capture, ch, sh, z, zn0, ze0, zcell, P):
     """Closer than one hop (the shortest controlled move) and facing the point, at noise-level
     speed: creep on the control noise. Every action but accelerate/decelerate leaves the speed to
@@ -116,8 +134,30 @@ def creep(n, e, h, v, along, alt_err, alt_tol, agl, floor_clear, capture, ch, sh
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")
 def steer_one(n, e, h, yaw, v, tn, te, th, landing, can_land, capture,
-              z, zn0, ze0, zcell, lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, P):
-    """One action (scenarios.helicopter.Action value) for one state; see the module docstring."""
+              z, zn0, ze0, zcell, lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, circ, verts, offs, lims, boxes, P):
+    """One action (scenarios.helicopter.Action value) for one state: the controller's (steer_plan),
+    unless it would leave the aircraft unable to stop outside an active no-fly zone on its heading;
+    then decelerate. The route goes round the zones; this keeps the aircraft out while it turns onto
+    the detour or waits for it (the mission planner replans beside the loop)."""
+    a = steer_plan(n, e, h, yaw, v, tn, te, th, landing, can_land, capture,
+                   z, zn0, ze0, zcell, lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, P)
+    if a == LAND or a == DECELERATE:
+        return a
+    dt = P[S_DT]
+    dv = P[S_ACCEL] * dt
+    # The speed this action leaves (at rest, the control noise alone leaves up to creep speed), and
+    # the path flown if braking starts at the next step: this step at the old speed, then the stop.
+    after = min(v + dv, P[S_VMAX]) if a == ACCELERATE else max(v, P[S_CREEP])
+    if zone_on_heading(n, e, h, yaw, dt * v + brake_distance(after, dt, dv), P[S_RADIUS] + P[S_ZONE_KEEP],
+                       circ, verts, offs, lims, boxes):
+        return DECELERATE
+    return a
+
+
+@njit(cache=True, fastmath=FASTMATH, inline="always")
+def steer_plan(n, e, h, yaw, v, tn, te, th, landing, can_land, capture,
+               z, zn0, ze0, zcell, lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, P):
+    """The controller's action for one state, no-fly zones aside; see the module docstring."""
     dt = P[S_DT]
     vmax = P[S_VMAX]
     dv = P[S_ACCEL] * dt
@@ -304,13 +344,3 @@ def steer_one(n, e, h, yaw, v, tn, te, th, landing, can_land, capture,
     if alt_err < 0 or not descend_ok:
         return CLIMB
     return DESCEND
-
-
-@njit(cache=True)
-def steer_batch(states, targets, landing, can_land, capture, z, zn0, ze0, zcell,
-                lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, P, out):
-    """steer_one for every row: states [N, >=5], targets [N, 3], landing bool [N] -> out int64 [N]."""
-    for k in range(states.shape[0]):
-        out[k] = steer_one(states[k, 0], states[k, 1], states[k, 2], states[k, 3], states[k, 4],
-                           targets[k, 0], targets[k, 1], targets[k, 2], landing[k], can_land, capture,
-                           z, zn0, ze0, zcell, lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, P)
