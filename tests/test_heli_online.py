@@ -140,3 +140,31 @@ def test_in_the_landing_problem_the_controllers_manoeuvre_is_kept_within_the_mar
     assert a_tied in (controller, tied.problem.land_index)
     assert a_tied != free.problem.land_index  # 40 m short of the zone: not over it
     assert a_free != a_tied  # (these seeds: ABT's argmax is a turn, the controller creeps)
+
+
+def test_a_worker_that_cannot_start_leaves_the_planner_as_before_begin(setup, monkeypatch):
+    """begin() starts two workers that wait for each other to have started: when the second cannot
+    start (here: Thread.start raises, as at the thread limit), begin() raises, the first worker
+    returns without propagating the belief, and the planner can begin again."""
+    import threading
+
+    world, guide = setup
+    planner = make_planner(world, guide)
+    a = planner.plan(Budget(episodes=64))
+    before = planner.belief.particles.copy()
+    real_start, calls = threading.Thread.start, []
+
+    def start(self):
+        calls.append(self.name)
+        if len(calls) == 2:
+            raise RuntimeError("can't start new thread")
+        return real_start(self)
+    monkeypatch.setattr(threading.Thread, "start", start)
+    with pytest.raises(RuntimeError, match="can't start new thread"):
+        planner.begin(a, Budget(episodes=64))
+    monkeypatch.setattr(threading.Thread, "start", real_start)
+    assert calls == ["belief-propagate", "abt-improve"]
+    assert np.array_equal(planner.belief.particles, before) and planner.steps_propagated == 0
+    planner.begin(a, Budget(episodes=64))            # not "begin() called twice"
+    timing = planner.end(world.model.observe(world.start_state[None, :], np.random.default_rng(6))[0])
+    assert timing.episodes >= 64 and planner.steps_propagated == 1

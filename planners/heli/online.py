@@ -199,16 +199,28 @@ class OnlinePlanner:
                                          name="belief-propagate", daemon=True)
         policy_thread = threading.Thread(target=self._guarded, args=("policy", self._improve, self._action, budget),
                                          name="abt-improve", daemon=True)
-        self._threads = [belief_thread, policy_thread]
         self._go.clear()
-        for t in self._threads:
-            t.start()
+        self._threads = []
+        try:
+            for t in (belief_thread, policy_thread):
+                t.start()
+                self._threads.append(t)
+        except BaseException:
+            # A worker that did start returns without working; the planner is left as before begin().
+            self._stop.set()
+            self._go.set()
+            for t in self._threads:
+                t.join(self.config.worker_grace_s)
+            self._threads, self._action = [], None
+            raise
         self._go.set()
 
     def _guarded(self, thread: str, work, *args) -> None:
         """A worker thread's body: an exception is kept for the decision loop (and stops the other
         worker early) instead of dying with the thread."""
         self._go.wait()
+        if self._stop.is_set():
+            return                       # its partner never started (begin() raised)
         try:
             if self.config.worker_hook is not None:
                 self.config.worker_hook(thread)
