@@ -190,44 +190,70 @@ def test_at_rest_closer_than_a_hop_the_controller_creeps_on_the_noise_and_lands(
     assert len(landed) >= 15 and all(ok for _, ok in landed)
 
 
-def _heading_north_at(world, north, east, speed):
-    ground = float(max(world.terrain.surface(n, east) for n in np.arange(north, 600.0, 50.0)))
-    h = ground + 100.0
-    assert h < 550.0, "the test needs a path below the test circle's 600 m ceiling"
-    return make_state(north, east, h, 0.0, speed, 80.0, 800.0)
+def _shield(nav, world, action, n, e, h, yaw, v):
+    from planners.heli.steering import zone_shield
+
+    circ, verts, offs, lims, boxes = world.zones.packed()
+    return Action(int(zone_shield(int(action), n, e, h, yaw, v, circ, verts, offs, lims, boxes, nav._P)))
 
 
-def test_the_controller_brakes_for_a_no_fly_zone_it_could_not_stop_short_of_a_step_later(world):
-    """The fixture's circle (centre (1000, -3000), radius 400: its south edge at north 600), heading
-    north at 60 m/s: braking from the next step flies 300 + 300 + 200 + 100 = 900 m (eq. 2 moves at
-    the old speed), so 700 m short of the edge the controller brakes now, and 1,600 m short it does
-    what it does without the zone (hand computation). At rest 30 m short it holds (any other action
-    creeps forward on the speed noise); 200 m short it is free to move."""
+def test_the_no_fly_zone_shield_by_hand(world):
+    """The fixture's circle: centre (1000, -3000), radius 400 (south edge at north 600), floor 0,
+    ceiling 600; kept: 10 m sphere + 50 m. Eq. 2 flies a step at the old speed and heading, so the
+    path judged is 300 m this step at 60 m/s, then 300 + 200 + 100 m of braking along the heading
+    (and at the height) the action leaves. Each case worked out by hand."""
     guide = StraightLineGuide.plan(world, world.start_state, [0], room=1)
     nav = HeliPOMDP(world, guide.table(guide.mission_action(world.start_state[None, :])))
-    keep = nav.model.vehicle.radius_m + nav.steering.zone_keep_m
-    assert 700.0 - keep < 900.0 < 1600.0 - keep
-    near, far = _heading_north_at(world, -100.0, -3000.0, 60.0), _heading_north_at(world, -1000.0, -3000.0, 60.0)
-    rest_near, rest_far = _heading_north_at(world, 570.0, -3000.0, 0.0), _heading_north_at(world, 400.0, -3000.0, 0.0)
-    with_zone = nav.controller_actions(np.array([near, far, rest_near, rest_far]))
+    A, north, east = Action, 0.0, np.pi / 2
+    # Heading north at 60 m/s at 300 m MSL: 700 m short the 900 m path ends inside: brake; 1,600 m
+    # short it ends 700 m short: fly on.
+    assert _shield(nav, world, A.ACCELERATE, -100.0, -3000.0, 300.0, north, 60.0) == A.DECELERATE
+    assert _shield(nav, world, A.ACCELERATE, -1000.0, -3000.0, 300.0, north, 60.0) == A.ACCELERATE
+    # Heading east at 60 m/s, 100 m south of the circle (north 500) and 400 m west of its centre:
+    # straight on, the path passes 100 m from it (fly on); a left turn (toward the circle) brakes
+    # along the new heading, 20 degrees left, and passes 35 m from it (brake), a right turn away.
+    assert _shield(nav, world, A.CLIMB, 500.0, -3400.0, 300.0, east, 60.0) == A.CLIMB
+    assert _shield(nav, world, A.TURN_LEFT, 500.0, -3400.0, 300.0, east, 60.0) == A.DECELERATE
+    assert _shield(nav, world, A.TURN_RIGHT, 500.0, -3400.0, 300.0, east, 60.0) == A.TURN_RIGHT
+    # Over the ceiling, heading north 700 m short at 680 m MSL: level or climbing passes 80 m above
+    # (fly on); a descent (30 m) would pass 50 m above, within the 60 m kept (brake).
+    assert _shield(nav, world, A.CLIMB, -100.0, -3000.0, 680.0, north, 60.0) == A.CLIMB
+    assert _shield(nav, world, A.DESCEND, -100.0, -3000.0, 680.0, north, 60.0) == A.DECELERATE
+    # At rest facing the edge: 30 m short, a turn's drift (at most 25 m at the 5 m/s creep speed, 20
+    # degrees off) would end 6.5 m from it, inside the sphere (hold); 70 m short it ends 46 m away
+    # (turn: no freezing in front of a zone); accelerating flies 100 m next step (hold, both).
+    assert _shield(nav, world, A.TURN_LEFT, 570.0, -3000.0, 300.0, north, 0.0) == A.DECELERATE
+    assert _shield(nav, world, A.TURN_LEFT, 530.0, -3000.0, 300.0, north, 0.0) == A.TURN_LEFT
+    assert _shield(nav, world, A.ACCELERATE, 530.0, -3000.0, 300.0, north, 0.0) == A.DECELERATE
+    # 40 m from the edge (inside the 60 m kept) but heading away at 20 m/s: it only gets farther: fly on.
+    assert _shield(nav, world, A.ACCELERATE, 560.0, -3000.0, 300.0, np.pi, 20.0) == A.ACCELERATE
+
+
+def test_the_controller_brakes_for_a_no_fly_zone_it_could_not_stop_short_of(world):
+    """Through the controller: heading north at 60 m/s 700 m short of the circle it brakes, where
+    without the zone it would not; 1,600 m short it does what it does without the zone."""
+    guide = StraightLineGuide.plan(world, world.start_state, [0], room=1)
+    nav = HeliPOMDP(world, guide.table(guide.mission_action(world.start_state[None, :])))
+    near = make_state(-100.0, -3000.0, 300.0, 0.0, 60.0, 80.0, 800.0)
+    far = make_state(-1000.0, -3000.0, 300.0, 0.0, 60.0, 80.0, 800.0)
+    with_zone = nav.controller_actions(np.array([near, far]))
     world.zones.set_active("test circle", False)
     try:
         nav.refresh_zones()
-        without = nav.controller_actions(np.array([near, far, rest_near, rest_far]))
+        without = nav.controller_actions(np.array([near, far]))
     finally:
         world.zones.set_active("test circle", True)
         nav.refresh_zones()
     assert with_zone[0] == Action.DECELERATE and without[0] != Action.DECELERATE
     assert with_zone[1] == without[1]
-    assert with_zone[2] == Action.DECELERATE and without[2] != Action.DECELERATE
-    assert with_zone[3] == without[3]
 
 
-def test_flown_at_a_no_fly_zone_on_the_way_to_its_target_the_controller_stays_outside_it(world):
+def test_flown_at_a_no_fly_zone_on_the_way_to_its_target_the_controller_stops_outside_it(world):
     """Deterministic, at 60 m/s, 1,200 m short of the circle (the zone placement's distance) on the
-    straight line from the circle's far side to the guide's target, heading along it: without the zone
-    the controller flies that line through where the zone is; with it, it never comes within the
-    collision radius of the zone."""
+    straight line from the circle's far side to the guide's target, heading along it, no replanning:
+    without the zone the controller flies that line through where the zone is; with it, it stops in
+    front of the zone and stays there (the exact distance, NoFlyZone.clearance, never below the 60 m
+    kept)."""
     guide = StraightLineGuide.plan(world, world.start_state, [0], room=1)
     nav = HeliPOMDP(world, guide.table(guide.mission_action(world.start_state[None, :])))
     centre = np.array([1000.0, -3000.0])
@@ -238,8 +264,11 @@ def test_flown_at_a_no_fly_zone_on_the_way_to_its_target_the_controller_stays_ou
     h = float(world.terrain.surface(path[:, 0], path[:, 1]).max()) + 100.0
     assert h < 550.0, "the test needs a path below the circle's 600 m ceiling"
     s = make_state(start[0], start[1], h, float(np.arctan2(u[1], u[0])), 60.0, 80.0, 800.0)
+    circle = next(z for z in world.zones.zones if z.name == "test circle")
     states, _ = fly_deterministic(nav, s, 25)
-    assert world.zones.clearance(np.ascontiguousarray(states[:, :3])).min() >= nav.model.vehicle.radius_m
+    exact = [circle.clearance(*x[:3]) for x in states]
+    assert min(exact) >= nav.model.vehicle.radius_m + nav.steering.zone_keep_m - 1e-6
+    assert states[-1][SPEED] == 0.0
     world.zones.set_active("test circle", False)
     try:
         nav.refresh_zones()
@@ -247,4 +276,4 @@ def test_flown_at_a_no_fly_zone_on_the_way_to_its_target_the_controller_stays_ou
     finally:
         world.zones.set_active("test circle", True)
         nav.refresh_zones()
-    assert world.zones.clearance(np.ascontiguousarray(free[:, :3])).min() < 0.0
+    assert min(circle.clearance(*x[:3]) for x in free) < 0.0

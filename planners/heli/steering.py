@@ -96,20 +96,60 @@ def envelope(n, e, h, yaw, step, reach, sample, floor_clear, dh_step, z, zn0, ze
 
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")
-def zone_on_heading(n, e, h, yaw, reach, keep, circ, verts, offs, lims, boxes):
-    """True when the straight path along `yaw` out to `reach` comes within `keep` of an active
-    no-fly zone (sampled every keep / 2 metres, so no crossing slips between two samples)."""
-    if circ.shape[0] + offs.shape[0] - 1 <= 0:
-        return False
+def path_clearance(n, e, h, yaw, start, reach, step, circ, verts, offs, lims, boxes, margin):
+    """The least clearance to the active no-fly zones of the straight path along `yaw` from
+    `start` to `reach` metres out (sampled every `step` metres and at its end)."""
     c = np.cos(yaw)
     s = np.sin(yaw)
-    step = 0.5 * keep
-    x = 0.0
-    while x <= reach + step:
-        if zone_clearance_one(n + x * c, e + x * s, h, circ, verts, offs, lims, boxes, keep) < keep:
-            return True
+    best = np.inf
+    x = start
+    while True:
+        x = min(x, reach)
+        best = min(best, zone_clearance_one(n + x * c, e + x * s, h, circ, verts, offs, lims, boxes, margin))
+        if x >= reach:
+            return best
         x += step
-    return False
+
+
+@njit(cache=True, fastmath=FASTMATH)
+def zone_shield(a, n, e, h, yaw, v, circ, verts, offs, lims, boxes, P):
+    """`a` (an Action value), or decelerate when `a` would fly the aircraft where it could no longer
+    stop `SteeringParams.zone_keep_m` beyond its collision sphere from an active no-fly zone, and
+    closer than it is now. The path judged is eq. 2's: this step at the old speed and heading, then
+    braking from the speed `a` leaves, along the heading and at the height `a` leaves. At rest, an
+    action other than accelerate moves nothing this step and leaves at most the creep speed that the
+    noise may give (a few metres of drift next step): it is refused only when that drift would reach
+    the sphere itself, so a turn on the spot onto a detour is never refused for the margin alone."""
+    if a == LAND or a == DECELERATE or circ.shape[0] + offs.shape[0] - 1 <= 0:
+        return a
+    dt = P[S_DT]
+    dv = P[S_ACCEL] * dt
+    radius = P[S_RADIUS]
+    new_yaw = yaw
+    if a == TURN_LEFT:
+        new_yaw = yaw - P[S_TURN] * dt
+    elif a == TURN_RIGHT:
+        new_yaw = yaw + P[S_TURN] * dt
+    new_h = h
+    if a == CLIMB:
+        new_h = h + P[S_CLIMB] * dt
+    elif a == DESCEND:
+        new_h = h - P[S_CLIMB] * dt
+    if v < 0.5 and a != ACCELERATE:
+        drift = dt * P[S_CREEP]
+        clear = path_clearance(n, e, new_h, new_yaw, 0.0, drift, 0.5 * radius, circ, verts, offs, lims, boxes, drift + radius)
+        return DECELERATE if clear < radius else a
+    keep = radius + P[S_ZONE_KEEP]
+    after = min(v + dv, P[S_VMAX]) if a == ACCELERATE else v
+    here = zone_clearance_one(n, e, h, circ, verts, offs, lims, boxes, keep)
+    this_step = dt * v
+    clear = path_clearance(n, e, new_h, yaw, 0.0, this_step, 0.5 * keep, circ, verts, offs, lims, boxes, keep)
+    c = np.cos(yaw)
+    sn = np.sin(yaw)
+    stop = path_clearance(n + this_step * c, e + this_step * sn, new_h, new_yaw, 0.0, brake_distance(after, dt, dv),
+                          0.5 * keep, circ, verts, offs, lims, boxes, keep)
+    clear = min(clear, stop)
+    return DECELERATE if clear < keep and clear < here else a
 
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")
@@ -135,23 +175,13 @@ def creep(n, e, h, v, along, alt_err, alt_tol, agl, floor_clear, capture, ch, sh
 @njit(cache=True, fastmath=FASTMATH, inline="always")
 def steer_one(n, e, h, yaw, v, tn, te, th, landing, can_land, capture,
               z, zn0, ze0, zcell, lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, circ, verts, offs, lims, boxes, P):
-    """One action (scenarios.helicopter.Action value) for one state: the controller's (steer_plan),
-    unless it would leave the aircraft unable to stop outside an active no-fly zone on its heading;
-    then decelerate. The route goes round the zones; this keeps the aircraft out while it turns onto
-    the detour or waits for it (the mission planner replans beside the loop)."""
+    """One action (scenarios.helicopter.Action value) for one state: the controller's (steer_plan)
+    through the no-fly-zone shield (zone_shield). The route goes round the zones; the shield keeps
+    the aircraft out while it turns onto the detour or waits for it (the mission planner replans
+    beside the loop)."""
     a = steer_plan(n, e, h, yaw, v, tn, te, th, landing, can_land, capture,
                    z, zn0, ze0, zcell, lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, P)
-    if a == LAND or a == DECELERATE:
-        return a
-    dt = P[S_DT]
-    dv = P[S_ACCEL] * dt
-    # The speed this action leaves (at rest, the control noise alone leaves up to creep speed), and
-    # the path flown if braking starts at the next step: this step at the old speed, then the stop.
-    after = min(v + dv, P[S_VMAX]) if a == ACCELERATE else max(v, P[S_CREEP])
-    if zone_on_heading(n, e, h, yaw, dt * v + brake_distance(after, dt, dv), P[S_RADIUS] + P[S_ZONE_KEEP],
-                       circ, verts, offs, lims, boxes):
-        return DECELERATE
-    return a
+    return zone_shield(a, n, e, h, yaw, v, circ, verts, offs, lims, boxes, P)
 
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")
