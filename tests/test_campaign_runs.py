@@ -157,7 +157,10 @@ def test_a_worker_killed_mid_run_costs_that_run_only(compiled, tmp_path):
                 if runs and names.get(addr) == "b":
                     victim_key, victim_addr = runs[0], addr
             time.sleep(0.05)
-        assert victim_key is not None, "no run reached worker b"
+        if victim_key is None:     # say why: the campaign's own error, if it stopped
+            ended = campaign.poll()
+            why = campaign.stderr.read()[-1500:] if ended is not None else "still running after 300 s"
+            pytest.fail(f"no run reached worker b (campaign exit {ended}): {why}")
         os.kill(procs["b"].pid, signal.SIGKILL)           # worker b dies mid-run
         procs["b"].wait()
         stdout, stderr = campaign.communicate(timeout=600)
