@@ -148,29 +148,31 @@ def test_a_worker_killed_mid_run_costs_that_run_only(compiled, tmp_path):
         campaign = subprocess.Popen(_campaign_cmd(out, "--runs", "4", "--scheduler", address, "--no-tracks",
                                                   "--no-progress"),
                                     cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        victim_key = None
+        victim_key = None   # the first run seen in flight, on whichever worker took it
         deadline = time.monotonic() + 300
         while victim_key is None and time.monotonic() < deadline and campaign.poll() is None:
             names = {a: w["name"] for a, w in client.scheduler_info()["workers"].items()}
             for addr, keys in client.processing().items():
                 runs = [k for k in keys if str(k).startswith("run-")]
-                if runs and names.get(addr) == "b":
-                    victim_key, victim_addr = runs[0], addr
+                if runs and addr in names:
+                    victim_key, victim_addr, victim_name = runs[0], addr, names[addr]
+                    break
             time.sleep(0.05)
         if victim_key is None:     # say why: the campaign's own error, if it stopped
             ended = campaign.poll()
             why = campaign.stderr.read()[-1500:] if ended is not None else "still running after 300 s"
-            pytest.fail(f"no run reached worker b (campaign exit {ended}): {why}")
-        os.kill(procs["b"].pid, signal.SIGKILL)           # worker b dies mid-run
-        procs["b"].wait()
+            pytest.fail(f"no run reached a worker (campaign exit {ended}): {why}")
+        os.kill(procs[victim_name].pid, signal.SIGKILL)   # that worker dies mid-run
+        procs[victim_name].wait()
         stdout, stderr = campaign.communicate(timeout=600)
         assert campaign.returncode == 0, stderr[-2000:]
         recs = _lines(out / "runs.jsonl")
         keys = [r["key"] for r in recs]
         assert sorted(keys) == sorted(f"s1-g0-r{k}-50ep-mass" for k in range(4))
         lost = next(r for r in recs if victim_key.startswith(f"run-{r['key']}-"))
-        assert lost["worker"] != victim_addr              # flown again, on worker a
-        survivor = next(a for a, w in client.scheduler_info()["workers"].items() if w["name"] == "a")
+        assert lost["worker"] != victim_addr              # flown again, on the other worker
+        other = "b" if victim_name == "a" else "a"
+        survivor = next(a for a, w in client.scheduler_info()["workers"].items() if w["name"] == other)
         assert lost["worker"] == survivor
         client.close()
     finally:
