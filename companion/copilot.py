@@ -44,7 +44,7 @@ from planners.heli.agent import MissionAgent, MissionStatus
 from planners.heli.approach import ApproachClock
 from planners.heli.mission import MissionOptions
 from planners.heli.online import PlannerThreadError, WorkerHung
-from scenarios.helicopter import ALT, CEILING, FUEL, SPEED, Action, make_state
+from scenarios.helicopter import ALT, CEILING, EAST, FUEL, NORTH, SPEED, Action, make_state
 from scenarios.no_fly import ZoneSet
 
 
@@ -128,6 +128,8 @@ class Copilot:
         self.first_obs_wall: float | None = None
         self.executing = None             # (step, kind, decision or action)
         self.on_ground = False
+        self.grounded_step: int | None = None   # the observation the belief was last pinned to the ground with
+        self.climbing_out = False               # after a take-off, until the belief is above the safe height
         self.last_good: Advice | None = None
         self.stats = CopilotStats()
         self.approach = ApproachClock(self.world)
@@ -224,6 +226,7 @@ class Copilot:
             self.agent.close()
         self.agent, self.belief, self.executing, self.pending_obs = None, None, None, None
         self.on_ground, self.first_obs_wall = False, None
+        self.grounded_step, self.climbing_out = None, False
         self.status.on_board.clear()
         self.status.attempted.clear()
         self.status.known = set(range(len(self.world.victims)))
@@ -346,7 +349,7 @@ class Copilot:
                 self.approach.touchdown(step)
                 self.link.statustext(SEVERITY_NOTICE, f"Pick-up: {self.world.victims[victim].name} on board")
                 self.on_ground = True
-                self._reset_belief_at(obs, speed=0.0)
+                self._ground_belief(obs)
                 return
             # The pilot did not land (or the landing did not take): the belief steps with a hover
             # (a landing is not propagated while it executes), over every step of a gap.
@@ -356,6 +359,8 @@ class Copilot:
             self.agent.reset_planner()
             return
         if kind == "takeoff":
+            if self.observer.on_ground_at(obs.step):
+                return       # the pilot did not lift off: _decide pins the belief to the ground again
             # The take-off's first step was propagated when it was advised; a gap's other steps climb on.
             for _ in range(gap - 1):
                 self.belief.propagate(int(Action.CLIMB))
@@ -398,6 +403,41 @@ class Copilot:
         self.belief = SIRBelief.around(self.world.model, state, self.options.belief, self.belief_rng)
         if self.agent is not None:
             self.agent.belief = self.belief
+
+    def _climb_out_advice(self, obs: Observation) -> Advice:
+        mission = self.agent.guide.mission_action(self.belief.particles)
+        advice = self._advice(obs, Action.CLIMB, mission, flags=FLAG_GOAL_CONDITIONS * self.status.goal_conditions)
+        # No deviations in this propagation: on the ground any other action leaves the aircraft
+        # there (the autopilot then reports it on the ground and the belief is pinned again); in
+        # the air the filter's own deviation model applies.
+        self.belief.propagate(int(Action.CLIMB), deviations=self.grounded_step != obs.step)
+        self.executing = (obs.step, "takeoff", Action.CLIMB)
+        return advice
+
+    def _belief_agl_quantile(self, q: float) -> float:
+        """The q-quantile of the particles' height above the terrain, by weight."""
+        p = self.belief.particles
+        agl = p[:, ALT] - self.world.terrain.surface(p[:, NORTH], p[:, EAST])
+        order = np.argsort(agl)
+        cdf = np.cumsum(self.belief.weights[order])
+        return float(agl[order][min(int(np.searchsorted(cdf, q)), agl.size - 1)])
+
+    def _ground_belief(self, obs: Observation) -> None:
+        """On the ground where it touched down (a vertical landing): each particle keeps its position
+        and heading, its altitude is the terrain under it and its speed 0, and the fix reweights them.
+        Re-centring the belief on the fix instead left its altitude a fix's error (sigma 10 m) off the
+        ground, and the take-off carried that into the air: in pilot-deviation flights the belief sat
+        10-16 m above a climbing aircraft and the planner held 30 m above the terrain, where one descend
+        flown by mistake hit it."""
+        self._pin_to_ground()
+        self.belief.update(obs.vector)
+        self._pin_to_ground()       # resampling jitters and an outlier reseeds around the fix
+        self.grounded_step = obs.step
+
+    def _pin_to_ground(self) -> None:
+        p = self.belief.particles
+        p[:, ALT] = self.world.terrain.surface(p[:, NORTH], p[:, EAST])
+        p[:, SPEED] = 0.0
 
     def _reset_belief_at(self, obs: Observation, speed: float) -> None:
         mean = self.belief.mean()
@@ -496,14 +536,19 @@ class Copilot:
         if self.on_ground:
             # Sitting on the zone after a pick-up: the only way on is the vertical take-off, and the
             # belief is where the aircraft sits, at rest.
-            self._reset_belief_at(obs, speed=0.0)
-            mission = self.agent.guide.mission_action(self.belief.particles)
-            advice = self._advice(obs, Action.CLIMB, mission, flags=FLAG_GOAL_CONDITIONS * self.status.goal_conditions)
-            self.belief.propagate(int(Action.CLIMB))
-            self.executing = (obs.step, "takeoff", Action.CLIMB)
+            if self.grounded_step != obs.step:
+                self._ground_belief(obs)
             self.on_ground = False
+            self.climbing_out = True
             self.stats.takeoffs += 1
-            return advice
+            return self._climb_out_advice(obs)
+        if self.climbing_out:
+            # The take-off climbs vertically until the belief is above the controller's safety floor:
+            # lower, one descend the pilot flies by mistake (30 m) puts the aircraft into the ground.
+            agl = self._belief_agl_quantile(0.05)
+            self.climbing_out = agl < self.options.steering.safety_clearance_m
+            if self.climbing_out:
+                return self._climb_out_advice(obs)
         t0 = time.perf_counter()
         decision = self.agent.decide(changed, zones)
         planning_ms = 1e3 * (time.perf_counter() - t0)

@@ -188,12 +188,13 @@ class SIRBelief:
         return cls(model, p, config, rng)
 
     # ----- the two halves of an update ---------------------------------------------------------
-    def propagate(self, action: int, rng: np.random.Generator | None = None) -> None:
+    def propagate(self, action: int, rng: np.random.Generator | None = None, deviations: bool = True) -> None:
         """s' ~ T(s, action, .) for every particle (call while the action executes); with
-        `deviation_prob` some particles fly another navigation action (the pilot's deviations)."""
+        `deviation_prob` (and `deviations`) some particles fly another navigation action (the pilot's
+        deviations)."""
         v = self.model.vehicle
         rng = self.rng if rng is None else rng
-        p = self.config.deviation_prob
+        p = self.config.deviation_prob if deviations else 0.0
         if p > 0.0 and int(action) != LAND_ACTION:
             others = np.array([a for a in _NAVIGATION if a != int(action)], dtype=np.int64)
             propagate_deviating_kernel(self.particles, int(action), others, p, self._rates, self._ctrl_sigma, rng,

@@ -224,9 +224,9 @@ def _belief_events(monkeypatch):
     events = []
     real_propagate, real_update, real_finish = SIRBelief.propagate, SIRBelief.update, Copilot._finish_previous
 
-    def propagate(self, action, rng=None):
+    def propagate(self, action, rng=None, deviations=True):
         events.append(("p", int(action)))
-        return real_propagate(self, action, rng)
+        return real_propagate(self, action, rng, deviations)
 
     def update(self, observation):
         events.append(("u",))
@@ -326,6 +326,46 @@ def test_a_pick_up_then_the_take_off(tmp_path, w1):
     assert any("Pick-up: Victim #1 (item 0) on board" in t for t in texts)
 
 
+def test_on_the_ground_the_belief_sits_on_the_terrain_and_the_take_off_climbs_to_the_safety_floor(tmp_path, w1):
+    """After the touch-down the belief's altitude is the terrain under each particle and its speed 0,
+    whatever the fix's altitude error (here +12 m); the take-off then climbs until the belief's
+    5th-percentile height above the terrain reaches the steering's safety floor (50 m): CLIMB at 30 m,
+    the planner's own choice again at 90 m."""
+    z = w1.landing_zones.zone_for(w1.victims[0].north, w1.victims[0].east)
+    tn, te = z.touchdown_ne
+    ground = float(w1.terrain.surface(tn, te))
+    seen = {}
+    with running_companion(tmp_path, w1) as (session, port):
+        ap = FakeAutopilot(port, w1)
+        cp = session.copilot
+        try:
+            ap.ready()
+            ap.position(0, tn, te, ground + 20.0, 0.0)
+            ap.mav.extended_sys_state_send(0, 2)                     # in the air
+            land = ap.wait("SM2P_ADVICE", where=lambda m: m.step == 0)
+            ap.position(1, tn, te, ground + 12.0, 0.0)               # on the ground, a fix 12 m high
+            ap.mav.extended_sys_state_send(0, 1)
+            take_off = ap.wait("SM2P_ADVICE", where=lambda m: m.step == 1)
+            seen["grounded"] = cp.grounded_step
+            ap.position(2, tn, te, ground + 30.0, 0.0)
+            ap.mav.extended_sys_state_send(0, 2)                     # airborne, 30 m up
+            low = ap.wait("SM2P_ADVICE", where=lambda m: m.step == 2)
+            seen["low"] = cp.climbing_out
+            ap.position(3, tn, te, ground + 90.0, 0.0)
+            ap.mav.extended_sys_state_send(0, 2)                     # 90 m up
+            ap.wait("SM2P_ADVICE", where=lambda m: m.step == 3)
+            seen["high"] = cp.climbing_out
+        finally:
+            ap.close()
+    assert land.suggested_action == int(Action.LAND) and take_off.suggested_action == int(Action.CLIMB)
+    assert seen["grounded"] == 1
+    # The take-off advice reports the belief it started from: on the terrain, not 12 m above it.
+    assert abs(take_off.mean_alt - ground) < 1.0 and take_off.mean_speed == pytest.approx(0.0, abs=1e-6)
+    assert abs(land.mean_alt - (ground + 20.0)) < 12.0                          # in the air: the fixes
+    assert low.suggested_action == int(Action.CLIMB) and seen["low"] is True
+    assert seen["high"] is False
+
+
 def test_a_gap_after_the_take_off_advice_climbs_over_every_missed_step(tmp_path, w1, monkeypatch):
     """CLIMB advised on the ground at step 1, the next observation at step 4: the belief climbs three
     steps (the take-off's own and the gap's two), not one."""
@@ -351,7 +391,9 @@ def test_a_gap_after_the_take_off_advice_climbs_over_every_missed_step(tmp_path,
     assert land.suggested_action == int(Action.LAND) and climb.suggested_action == int(Action.CLIMB)
     assert session.copilot.stats.gaps == 1 and session.copilot.stats.faults == 0
     start = events.index(("finish", 1))
-    assert _propagations_until_update(events, start) == [int(Action.CLIMB)] * 3
+    grounded = events.index(("u",), start)     # on the ground: the fix reweights the grounded belief
+    assert _propagations_until_update(events, start) == []
+    assert _propagations_until_update(events, grounded + 1) == [int(Action.CLIMB)] * 3
 
 
 def test_an_autopilot_reboot_starts_a_new_flight(tmp_path, w1):
