@@ -62,6 +62,32 @@ def test_parallel_step_keeps_the_planned_branch(setup):
     assert np.linalg.norm(planner.belief.mean()[:2] - truth[0, :2]) < 30.0
 
 
+def test_a_root_the_observation_left_thin_is_planned_again_before_the_advice(setup):
+    """The pilot flew another action than the one executing (a left turn instead of accelerating:
+    20 degrees off): the observation falls where few of the step's 512 episodes went, and the new root
+    is given a quarter of the step's budget (128 episodes) before the advice; an observation of the
+    executing action finds its branch and gets none; with the fraction 0, the thin root stays thin."""
+    world, guide = setup
+    turn_left, accelerate = 4, 0                     # Action.TURN_LEFT, Action.ACCELERATE
+
+    def step(flown, fraction):
+        planner = make_planner(world, guide, config=OnlineConfig(thin_root_fraction=fraction))
+        planner.plan(Budget(episodes=128))
+        a = planner.problem.action_index(accelerate)
+        truth = world.model.step(world.start_state[None, :], flown, np.random.default_rng(5))
+        planner.begin(a, Budget(episodes=512))
+        timing = planner.end(world.model.observe(truth, np.random.default_rng(6))[0])
+        return timing, int(planner.abt.action_values()[1].sum())
+
+    expected, visits = step(accelerate, 0.25)
+    assert expected.root_visits >= 128 and expected.top_up_episodes == 0 and visits == expected.root_visits
+    surprise, visits = step(turn_left, 0.25)
+    assert surprise.root_visits < 128 and surprise.top_up_episodes == 128
+    assert visits == surprise.root_visits + 128 and surprise.episodes == 512 + 128
+    thin, visits = step(turn_left, 0.0)
+    assert thin.top_up_episodes == 0 and visits == thin.root_visits < 128
+
+
 def test_same_seeds_same_decisions(setup):
     world, guide = setup
     picks = []

@@ -61,6 +61,12 @@ class OnlineConfig:
     # a manoeuvre it finds clearly better.
     landing_prefer_controller_margin: float = 0.05
     land_check_particles: int = 300   # landing problem: particles for the unbiased "go on" estimate
+    # The observation can fall where few of the step's episodes went (the pilot flew another action,
+    # a surprise): the new root then holds a few dozen visits and the next advice would be argmax
+    # over noise exactly when the aircraft is somewhere unexpected (a pilot-deviation flight: 16 visits
+    # at the root two steps before the terrain). A root holding fewer than this fraction of the step's
+    # episodes is improved by this fraction of the step's budget before the advice. 0: never.
+    thin_root_fraction: float = 0.25
     # A worker still running this long after the stop signal (4 times as long after the end of its
     # time budget) has hung: it is abandoned and reported (WorkerHung) instead of blocking the
     # decision loop for good. Without a time budget and without a stop, `worker_hang_s` bounds it.
@@ -96,6 +102,8 @@ class StepTiming:
     root_move_ms: float = 0.0         # after the observation: ABT's update(a, o)
     belief_info: UpdateInfo | None = None
     tree_particles: int = 0
+    root_visits: int = 0              # after the root move (before any top-up)
+    top_up_episodes: int = 0          # planned at a thin new root before the advice (thin_root_fraction)
 
 
 class OnlinePlanner:
@@ -303,7 +311,20 @@ class OnlinePlanner:
         timing.root_move_ms = 1e3 * (time.perf_counter() - t0)
         timing.tree_particles = self.abt.num_root_particles
         self._action = None
+        self._top_up_thin_root(timing)
         return timing
+
+    def _top_up_thin_root(self, timing: StepTiming) -> None:
+        """See OnlineConfig.thin_root_fraction."""
+        f, b = self.config.thin_root_fraction, self._budget
+        timing.root_visits = int(self.abt.action_values()[1].sum())
+        if f <= 0 or b is None or timing.episodes == 0 or timing.root_visits >= f * timing.episodes:
+            return
+        extra = Budget(seconds=f * b.seconds) if b.seconds is not None else \
+            Budget(episodes=max(1, int(f * b.episodes)))
+        report = self.abt.improve(extra)
+        timing.top_up_episodes = report.episodes
+        self._count(report)
 
     def _snap(self, action: int, observation: np.ndarray) -> np.ndarray:
         """The representative observation of the root's (action) child nearest to `observation`, when
