@@ -13,7 +13,8 @@ observation o_k (the first GLOBAL_POSITION_INT of step k):
   4. start the action: propagate the belief and improve the tree below it.
 
 The aircraft on the ground after a pick-up is advised CLIMB (the take-off) until the autopilot's
-EXTENDED_SYS_STATE says it is in the air. A missed observation (a lost packet, a late join) steps the
+EXTENDED_SYS_STATE says it is in the air, and then until the belief is above the steering's safety
+floor (the climb-out); on the ground the belief sits on the terrain (_ground_belief). A missed observation (a lost packet, a late join) steps the
 belief through the gap with the last advice (the pilot keeps it) and re-plans. The first advice waits
 up to `mission_wait_s` for the mission (victims and hospital); without it the companion says so and
 plans with what it has (the scenario's hospital; no victims).
