@@ -48,6 +48,10 @@ from planners.heli.online import PlannerThreadError, WorkerHung
 from scenarios.helicopter import ALT, CEILING, EAST, FUEL, NORTH, SPEED, Action, make_state
 from scenarios.no_fly import ZoneSet
 
+# A take-off's climb-out advices at most (the take-off's own included): from the ground 30 m a step,
+# the 50 m safety floor is two; a pilot who keeps deviating gets the planner back after the fourth.
+CLIMB_OUT_MAX_STEPS = 4
+
 
 @dataclass(frozen=True)
 class CopilotConfig:
@@ -129,8 +133,8 @@ class Copilot:
         self.first_obs_wall: float | None = None
         self.executing = None             # (step, kind, decision or action)
         self.on_ground = False
-        self.grounded_step: int | None = None   # the observation the belief was last pinned to the ground with
-        self.climbing_out = False               # after a take-off, until the belief is above the safe height
+        self.fix_step: int | None = None       # the step whose observation the belief has taken
+        self.climb_out_steps = 0               # climb-out advices since the take-off (0: not climbing out)
         self.last_good: Advice | None = None
         self.stats = CopilotStats()
         self.approach = ApproachClock(self.world)
@@ -227,7 +231,7 @@ class Copilot:
             self.agent.close()
         self.agent, self.belief, self.executing, self.pending_obs = None, None, None, None
         self.on_ground, self.first_obs_wall = False, None
-        self.grounded_step, self.climbing_out = None, False
+        self.fix_step, self.climb_out_steps = None, 0
         self.status.on_board.clear()
         self.status.attempted.clear()
         self.status.known = set(range(len(self.world.victims)))
@@ -302,7 +306,7 @@ class Copilot:
             elif exc.thread == "belief":
                 self._reset_belief_at(obs, speed=obs.ground_speed_mps)
             else:
-                self.belief.update(obs.vector)
+                self._take_fix(obs)
         except Exception:  # noqa: BLE001 - counted: the fallback still advises from what there is
             self.stats.fallback_errors += 1
 
@@ -344,39 +348,41 @@ class Copilot:
                 ground = float(self.world.terrain.surface(obs.vector[0], obs.vector[1]))
                 landed = obs.vector[2] - ground < 15.0 and obs.ground_speed_mps < 1.0
             if landed and gap >= 1:
-                victim = what.mission_action.victim
-                self.agent.landed(victim)
-                self.stats.pickups.append({"step": step, "victim": self.world.victims[victim].name})
-                self.approach.touchdown(step)
-                self.link.statustext(SEVERITY_NOTICE, f"Pick-up: {self.world.victims[victim].name} on board")
-                self.on_ground = True
-                self._ground_belief(obs)
+                self._touched_down(obs, what.mission_action.victim, step)
                 return
             # The pilot did not land (or the landing did not take): the belief steps with a hover
             # (a landing is not propagated while it executes), over every step of a gap.
             for _ in range(max(gap, 1)):
                 self.belief.propagate(int(Action.HOLD))
-            self.belief.update(obs.vector)
+            self._take_fix(obs)
             self.agent.reset_planner()
             return
         if kind == "takeoff":
-            if self.observer.on_ground_at(obs.step):
-                return       # the pilot did not lift off: _decide pins the belief to the ground again
+            if self._on_ground_now(obs):
+                self.on_ground = True
+                return       # the pilot did not lift off: _decide puts the belief on the ground again
             # The take-off's first step was propagated when it was advised; a gap's other steps climb on.
             for _ in range(gap - 1):
                 self.belief.propagate(int(Action.CLIMB))
-            self.belief.update(obs.vector)
+            self._take_fix(obs)
             self.agent.reset_planner()
             return
         if kind == "hold":       # an advice without a tree (no mission yet, or a fallback)
             for _ in range(max(gap, 1)):
                 self.belief.propagate(int(what))
-            self.belief.update(obs.vector)
+            self._take_fix(obs)
             if self.agent is not None:
                 self.agent.reset_planner()
             return
+        if what.mission_action.kind == "pickup" and self.observer.on_ground_at(obs.step):
+            # Down although the advice was not land: the pilot flew an earlier land advice late.
+            what.planner.finish_abandoned()
+            self.agent.abandon_step()
+            self._touched_down(obs, what.mission_action.victim, step)
+            return
         if gap == 1:
             self.last_timing = self.agent.observe(obs.vector, stop_now=not self.config.lockstep)
+            self.fix_step = obs.step
             return
         # Observations were missed: the pilot kept the last advice over the gap. The belief thread has
         # already propagated the step in flight (k + 1 steps in all if it were propagated k more).
@@ -384,7 +390,7 @@ class Copilot:
         self.agent.abandon_step()
         for _ in range(gap - done):
             self.belief.propagate(int(what.action))
-        self.belief.update(obs.vector)
+        self._take_fix(obs)
         self.agent.reset_planner()
 
     def _start_belief(self, obs: Observation) -> None:
@@ -397,23 +403,57 @@ class Copilot:
         speed = float(start[SPEED]) if obs.step == 0 and self.stats.reboots == 0 else obs.ground_speed_mps
         state = make_state(*obs.vector, speed, fuel, self.ceiling)
         self.belief = SIRBelief.around(self.world.model, state, self.options.belief, self.belief_rng)
+        self.fix_step = obs.step
 
     def _replace_belief_at(self, obs: Observation) -> None:
         """A new belief object around the observation (the old one may still be written by a hung worker)."""
         state = make_state(*obs.vector, obs.ground_speed_mps, float(self.belief.mean()[FUEL]), self.ceiling)
         self.belief = SIRBelief.around(self.world.model, state, self.options.belief, self.belief_rng)
+        self.fix_step = obs.step
         if self.agent is not None:
             self.agent.belief = self.belief
 
-    def _climb_out_advice(self, obs: Observation) -> Advice:
+    def _touched_down(self, obs: Observation, victim: int, step: int) -> None:
+        self.agent.landed(victim)
+        self.stats.pickups.append({"step": step, "victim": self.world.victims[victim].name})
+        self.approach.touchdown(step)
+        self.link.statustext(SEVERITY_NOTICE, f"Pick-up: {self.world.victims[victim].name} on board")
+        self.on_ground = True
+        self._ground_belief(obs)
+
+    def _on_ground_now(self, obs: Observation) -> bool:
+        """The autopilot's landed state for this step; without one, down within 15 m of the ground and still."""
+        landed = self.observer.on_ground_at(obs.step)
+        if landed is None:
+            ground = float(self.world.terrain.surface(obs.vector[0], obs.vector[1]))
+            landed = obs.vector[2] - ground < 15.0 and obs.ground_speed_mps < 1.0
+        return bool(landed)
+
+    def _take_fix(self, obs: Observation) -> None:
+        self.belief.update(obs.vector)
+        self.fix_step = obs.step
+
+    def _climb_out_advice(self, obs: Observation, on_ground: bool) -> Advice:
         mission = self.agent.guide.mission_action(self.belief.particles)
         advice = self._advice(obs, Action.CLIMB, mission, flags=FLAG_GOAL_CONDITIONS * self.status.goal_conditions)
-        # No deviations in this propagation: on the ground any other action leaves the aircraft
-        # there (the autopilot then reports it on the ground and the belief is pinned again); in
-        # the air the filter's own deviation model applies.
-        self.belief.propagate(int(Action.CLIMB), deviations=self.grounded_step != obs.step)
+        # No deviations from the ground: any other action leaves the aircraft there (the autopilot
+        # then reports it on the ground and the belief is put there again); in the air the filter's
+        # own deviation model applies.
+        self.belief.propagate(int(Action.CLIMB), deviations=not on_ground)
         self.executing = (obs.step, "takeoff", Action.CLIMB)
+        self.climb_out_steps += 1
         return advice
+
+    def _climbing_out(self) -> bool:
+        """Still below the safety floor after a take-off: climb on, at most CLIMB_OUT_MAX_STEPS advices and
+        never through the cloud ceiling."""
+        if not 0 < self.climb_out_steps < CLIMB_OUT_MAX_STEPS:
+            return False
+        mean = self.belief.mean()
+        dh = self.world.model.vehicle.climb_rate * self.world.model.vehicle.dt_s
+        if mean[ALT] + dh > mean[CEILING]:
+            return False
+        return self._belief_agl_quantile(0.05) < self.options.steering.safety_clearance_m
 
     def _belief_agl_quantile(self, q: float) -> float:
         """The q-quantile of the particles' height above the terrain, by weight."""
@@ -431,9 +471,9 @@ class Copilot:
         10-16 m above a climbing aircraft and the planner held 30 m above the terrain, where one descend
         flown by mistake hit it."""
         self._pin_to_ground()
-        self.belief.update(obs.vector)
-        self._pin_to_ground()       # resampling jitters and an outlier reseeds around the fix
-        self.grounded_step = obs.step
+        if self.fix_step != obs.step:
+            self._take_fix(obs)
+            self._pin_to_ground()   # resampling jitters and an outlier reseeds around the fix
 
     def _pin_to_ground(self) -> None:
         p = self.belief.particles
@@ -446,6 +486,7 @@ class Copilot:
         fresh = SIRBelief.around(self.world.model, state, self.options.belief, self.belief_rng)
         self.belief.particles[:] = fresh.particles
         self.belief.log_weights[:] = 0.0
+        self.fix_step = obs.step
 
     # ----- mission updates ------------------------------------------------------------------------
     def _apply_updates(self) -> tuple[list, bool]:
@@ -537,19 +578,16 @@ class Copilot:
         if self.on_ground:
             # Sitting on the zone after a pick-up: the only way on is the vertical take-off, and the
             # belief is where the aircraft sits, at rest.
-            if self.grounded_step != obs.step:
-                self._ground_belief(obs)
+            self._ground_belief(obs)
             self.on_ground = False
-            self.climbing_out = True
+            self.climb_out_steps = 0
             self.stats.takeoffs += 1
-            return self._climb_out_advice(obs)
-        if self.climbing_out:
+            return self._climb_out_advice(obs, on_ground=True)
+        if self._climbing_out():
             # The take-off climbs vertically until the belief is above the controller's safety floor:
             # lower, one descend the pilot flies by mistake (30 m) puts the aircraft into the ground.
-            agl = self._belief_agl_quantile(0.05)
-            self.climbing_out = agl < self.options.steering.safety_clearance_m
-            if self.climbing_out:
-                return self._climb_out_advice(obs)
+            return self._climb_out_advice(obs, on_ground=False)
+        self.climb_out_steps = 0
         t0 = time.perf_counter()
         decision = self.agent.decide(changed, zones)
         planning_ms = 1e3 * (time.perf_counter() - t0)
@@ -566,7 +604,8 @@ class Copilot:
         else:
             value = float(q[decision.action_index]) if counts[decision.action_index] > 0 else math.nan
         timing = self.last_timing
-        episodes = (timing.episodes if timing is not None else 0)
+        # The executing step's episodes (its top-up included) and the decision's own (a fresh tree's plan).
+        episodes = (timing.episodes if timing is not None else 0) + planner.decision_episodes
         if timing is not None:
             planning_ms += 1e3 * timing.improve_s
             self.stats.update_ms.append(round(timing.update_ms, 3))

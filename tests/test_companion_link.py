@@ -320,7 +320,10 @@ def test_a_pick_up_then_the_take_off(tmp_path, w1):
     assert land.mission_target_id == 0                                             # the victim's item seq
     assert climb.suggested_action == int(Action.CLIMB) and climb.flags & 8          # goal conditions met
     assert again.suggested_action == int(Action.CLIMB)
-    assert after.suggested_action != int(Action.LAND) and not after.flags & 2
+    # On the ground again: the belief is put back on the terrain (not left 30 m up by the take-off's
+    # propagation); 30 m up the climb-out still advises CLIMB.
+    assert abs(again.mean_alt - ground) < 1.0
+    assert after.suggested_action == int(Action.CLIMB) and not after.flags & 2
     assert session.copilot.stats.pickups == [{"step": 0, "victim": "Victim #1 (item 0)"}]
     texts = [m.text for m in ap.received if m.get_type() == "STATUSTEXT"]
     assert any("Pick-up: Victim #1 (item 0) on board" in t for t in texts)
@@ -346,24 +349,53 @@ def test_on_the_ground_the_belief_sits_on_the_terrain_and_the_take_off_climbs_to
             ap.position(1, tn, te, ground + 12.0, 0.0)               # on the ground, a fix 12 m high
             ap.mav.extended_sys_state_send(0, 1)
             take_off = ap.wait("SM2P_ADVICE", where=lambda m: m.step == 1)
-            seen["grounded"] = cp.grounded_step
             ap.position(2, tn, te, ground + 30.0, 0.0)
             ap.mav.extended_sys_state_send(0, 2)                     # airborne, 30 m up
             low = ap.wait("SM2P_ADVICE", where=lambda m: m.step == 2)
-            seen["low"] = cp.climbing_out
+            seen["low"] = cp.climb_out_steps
             ap.position(3, tn, te, ground + 90.0, 0.0)
             ap.mav.extended_sys_state_send(0, 2)                     # 90 m up
-            ap.wait("SM2P_ADVICE", where=lambda m: m.step == 3)
-            seen["high"] = cp.climbing_out
+            high = ap.wait("SM2P_ADVICE", where=lambda m: m.step == 3)
+            seen["high"] = cp.climb_out_steps
         finally:
             ap.close()
     assert land.suggested_action == int(Action.LAND) and take_off.suggested_action == int(Action.CLIMB)
-    assert seen["grounded"] == 1
     # The take-off advice reports the belief it started from: on the terrain, not 12 m above it.
     assert abs(take_off.mean_alt - ground) < 1.0 and take_off.mean_speed == pytest.approx(0.0, abs=1e-6)
     assert abs(land.mean_alt - (ground + 20.0)) < 12.0                          # in the air: the fixes
-    assert low.suggested_action == int(Action.CLIMB) and seen["low"] is True
-    assert seen["high"] is False
+    assert low.suggested_action == int(Action.CLIMB) and seen["low"] == 2       # the take-off and this one
+    # At 90 m the planner advises again: planned (episodes, a finite value), not stale, no fault.
+    assert seen["high"] == 0 and high.episodes > 0 and math.isfinite(high.expected_value)
+    assert not high.flags & 2 and cp.stats.faults == 0 and cp.stats.takeoffs == 1
+
+
+def test_a_land_flown_a_step_late_is_a_pick_up_all_the_same(tmp_path, w1):
+    """LAND advised at step 0; the aircraft is still in the air at step 1 (the pilot flew the step
+    before's advice) and the companion advises again; at step 2 the autopilot reports it on the ground
+    (the pilot flew the land a step late): the victim is on board, the advice is CLIMB and the belief
+    sits on the terrain."""
+    z = w1.landing_zones.zone_for(w1.victims[0].north, w1.victims[0].east)
+    tn, te = z.touchdown_ne
+    ground = float(w1.terrain.surface(tn, te))
+    with running_companion(tmp_path, w1) as (session, port):
+        ap = FakeAutopilot(port, w1)
+        try:
+            ap.ready()
+            ap.position(0, tn, te, ground + 20.0, 0.0)
+            ap.mav.extended_sys_state_send(0, 2)
+            land = ap.wait("SM2P_ADVICE", where=lambda m: m.step == 0)
+            ap.position(1, tn, te, ground + 20.0, 0.0)
+            ap.mav.extended_sys_state_send(0, 2)                     # not down: the pilot was late
+            ap.wait("SM2P_ADVICE", where=lambda m: m.step == 1)
+            ap.position(2, tn, te, ground + 8.0, 0.0)
+            ap.mav.extended_sys_state_send(0, 1)                     # down now
+            climb = ap.wait("SM2P_ADVICE", where=lambda m: m.step == 2)
+        finally:
+            ap.close()
+    assert land.suggested_action == int(Action.LAND)
+    assert [p["victim"] for p in session.copilot.stats.pickups] == ["Victim #1 (item 0)"]
+    assert climb.suggested_action == int(Action.CLIMB) and climb.flags & 8           # goal conditions met
+    assert abs(climb.mean_alt - ground) < 1.0
 
 
 def test_a_gap_after_the_take_off_advice_climbs_over_every_missed_step(tmp_path, w1, monkeypatch):

@@ -256,6 +256,9 @@ class MissionRun:
                 zones, changed = self._events(t) if t > 0 else ([], False)
                 decision = agent.decide(changed, zones, truth=self.truth if o.perfect_information else None)
                 mission_action, planner, env_action = decision.mission_action, decision.planner, decision.action
+                if planner is not None:      # planned at decision time (a fresh or re-planned tree)
+                    episodes += planner.decision_episodes
+                    planning_s += planner.decision_s
                 if t == last_announcement:
                     self.victim_chosen = mission_action.victim
                 approach.observe(t, self.truth, mission_action)

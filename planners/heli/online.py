@@ -95,7 +95,7 @@ class PlannerThreadError(RuntimeError):
 @dataclass
 class StepTiming:
     propagate_ms: float = 0.0         # belief thread
-    improve_s: float = 0.0            # policy thread, during the action
+    improve_s: float = 0.0            # policy thread, during the action, and a thin root's top-up
     episodes: int = 0
     model_steps: int = 0              # tree steps + rollout steps
     update_ms: float = 0.0            # after the observation: reweight + resample
@@ -131,6 +131,10 @@ class OnlinePlanner:
         self._go = threading.Event()
         self._action: int | None = None
         self._timing = StepTiming()
+        # Planned at decision time (plan(), a few batches for an untried action) since the last begin():
+        # the decision's own episodes and seconds, apart from the executing step's StepTiming.
+        self.decision_episodes = 0
+        self.decision_s = 0.0
         self._errors: list[PlannerThreadError] = []
         self._budget: Budget | None = None
         self._began = 0.0
@@ -142,7 +146,7 @@ class OnlinePlanner:
 
     # ----- planning without an executing action (first step, after a switch or an event) -------
     def plan(self, budget: Budget) -> int:
-        self._count(self.abt.improve(budget))
+        self._count_decision(self.abt.improve(budget))
         return self.best_action()
 
     def best_action(self) -> int:
@@ -151,7 +155,7 @@ class OnlinePlanner:
         if np.any(self.abt.action_values()[1] == 0):
             # A root where some manoeuvre was never tried (its branch got few of the episodes): a few
             # more episodes first, so the argmax is not over whatever happened to be tried.
-            self._count(self.abt.improve(Budget(episodes=4 * self.config.abt.episodes_per_batch)))
+            self._count_decision(self.abt.improve(Budget(episodes=4 * self.config.abt.episodes_per_batch)))
         best = self.abt.best_action()
         landing = getattr(self.problem, "landing", False)
         margin = self.config.landing_prefer_controller_margin if landing else self.config.prefer_controller_margin
@@ -183,6 +187,10 @@ class OnlinePlanner:
             values[~terminal] += self.problem.discount * later
         return float(values.mean())
 
+    def _count_decision(self, report) -> None:
+        self.decision_episodes += report.episodes
+        self.decision_s += report.seconds
+
     def _count(self, report) -> None:
         self._timing.improve_s += report.seconds
         self._timing.episodes += report.episodes
@@ -198,6 +206,7 @@ class OnlinePlanner:
         self._action = int(action)
         self._stop.clear()
         self._timing = StepTiming()
+        self.decision_episodes, self.decision_s = 0, 0.0
         self._errors = []
         self.steps_propagated = 0
         self._budget, self._began = budget, time.monotonic()
