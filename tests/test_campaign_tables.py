@@ -186,6 +186,8 @@ def test_keys_name_every_dimension_and_plans_cover_them_once(tmp_path):
     (["campaign", "--via", "carrier-pigeon"], "argument --via"),
     (["campaign", "--pilot-deviation", "0.1"], "--pilot-deviation: only with --via mavlink"),
     (["campaign", "--via", "mavlink", "--pilot-delay", "1.5"], "--pilot-delay 1.5: a probability must be within [0, 1]"),
+    (["campaign", "--deviation-model", "0.2"], "--deviation-model: only with --via mavlink"),
+    (["campaign", "--via", "mavlink", "--deviation-model", "1"], "--deviation-model 1: a probability must be within [0, 1)"),
 ])
 def test_user_errors_are_one_line_exit_2(capsys, tmp_path, argv, needle):
     try:
@@ -215,6 +217,8 @@ def test_a_folder_older_than_the_pilot_settings_resumes_with_the_default_pilot_o
     RunStore(tmp_path, Settings(via="mavlink")).close()
     with pytest.raises(UserError, match=r"pilot_deviation: 0.0 there, 0.2 here"):
         RunStore(tmp_path, Settings(via="mavlink", pilot_deviation=0.2))
+    with pytest.raises(UserError, match=r"deviation_model: 0.1 there, 0.2 here"):
+        RunStore(tmp_path, Settings(via="mavlink", deviation_model=0.2))
 
 
 def test_the_pilot_reaches_sm2p_fly_and_the_report(tmp_path):
@@ -229,10 +233,14 @@ def test_the_pilot_reaches_sm2p_fly_and_the_report(tmp_path):
     cmd = fly_command(spec)
     args = build_parser().parse_args(cmd[cmd.index("fly"):])
     assert (args.pilot_deviation, args.pilot_delay, args.seed, args.episodes) == (0.2, 0.05, 3, 50)
+    assert args.deviation_model == 0.1                                  # sm2p fly's default, by default
     plain = fly_command(RunSpec(spec.key, "1", 0, 3, Budget("ep", 50.0), "mass", Settings(via="mavlink"), str(tmp_path)))
     assert not any(a.startswith("--pilot") for a in plain)
+    told = fly_command(RunSpec(spec.key, "1", 0, 3, Budget("ep", 50.0), "mass",
+                               Settings(via="mavlink", pilot_deviation=0.2, deviation_model=0.2), str(tmp_path)))
+    assert build_parser().parse_args(told[told.index("fly"):]).deviation_model == 0.2
     line = tables.settings_line(settings.to_dict())
-    assert "another action w.p. 0.2, the previous advice w.p. 0.05" in line
+    assert "another action w.p. 0.2, the previous advice w.p. 0.05; the companion expects another action w.p. 0.1" in line
     assert "the advice flown as given" in tables.settings_line(Settings().to_dict())
 
 

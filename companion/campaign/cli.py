@@ -45,6 +45,9 @@ def _add_run_args(p, scenarios_default: str, graphs_default: int, runs_default: 
                    help="--via mavlink: the SITL's pilot flies another action than advised with probability P")
     p.add_argument("--pilot-delay", type=float, default=0.0, metavar="P",
                    help="--via mavlink: the SITL's pilot flies the previous step's advice with probability P")
+    p.add_argument("--deviation-model", type=float, default=None, metavar="P",
+                   help="--via mavlink: the companion expects the pilot to fly another action than advised with "
+                        "probability P (default 0.1, as sm2p fly)")
     p.add_argument("--particles", type=_positive_int, default=2000, metavar="N", help="belief particles (default 2000)")
     p.add_argument("--max-steps", type=_positive_int, default=None, metavar="N",
                    help="step limit (default: the scenario's)")

@@ -66,6 +66,9 @@ class Settings:
     # The SITL's pilot (--via mavlink): another action than advised, the previous step's advice.
     pilot_deviation: float = 0.0
     pilot_delay: float = 0.0
+    # The companion's belief and planner expect the pilot to fly another action with this probability
+    # (--via mavlink; `sm2p fly --deviation-model`, 0.1 by default).
+    deviation_model: float = 0.1
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -187,6 +190,13 @@ def parse_pilot(args) -> dict:
             raise UserError(f"{flag} {p:g}: a probability must be within [0, 1]")
         if p > 0 and args.via != "mavlink":
             raise UserError(f"{flag}: only with --via mavlink (the SITL's pilot; --via model flies the advice as given)")
+    model = getattr(args, "deviation_model", None)
+    if model is not None:
+        if not 0.0 <= model < 1.0:
+            raise UserError(f"--deviation-model {model:g}: a probability must be within [0, 1)")
+        if args.via != "mavlink":
+            raise UserError("--deviation-model: only with --via mavlink (the model loop's pilot never deviates)")
+        pilot["deviation_model"] = model
     return pilot
 
 

@@ -97,8 +97,9 @@ def prepare(scenario: str, graph: int, settings: Settings, warm: bool = False, a
         from planners.belief import BeliefConfig
 
         options = mission_options(Budget("ep", 8.0), "mass", guide, settings, trace=False)
-        if settings.via == "mavlink":   # `sm2p fly`'s belief expects pilot deviations (--deviation-model 0.1)
-            options = replace(options, belief=BeliefConfig(num_particles=settings.particles, deviation_prob=0.1))
+        if settings.via == "mavlink":   # `sm2p fly`'s belief expects pilot deviations (--deviation-model)
+            options = replace(options, belief=BeliefConfig(num_particles=settings.particles,
+                                                           deviation_prob=settings.deviation_model))
         warm_s = warm_up(worker_world(scenario, settings.terrain), options)
     return {"scenario": scenario, "graph": graph, "roadmap": guide.get("roadmap_label"),
             "roadmap_s": built_s, "warm_s": round(warm_s, 2), "seconds": round(time.perf_counter() - t0, 2),
@@ -224,6 +225,7 @@ def fly_command(spec: RunSpec) -> list[str]:
         cmd += ["--pilot-deviation", repr(s.pilot_deviation)]
     if s.pilot_delay:
         cmd += ["--pilot-delay", repr(s.pilot_delay)]
+    cmd += ["--deviation-model", repr(s.deviation_model)]
     return cmd
 
 

@@ -220,7 +220,8 @@ def settings_line(settings: dict) -> str:
     """The folder's configuration in one line (what every run shares besides its key)."""
     if settings.get("via") == "mavlink":
         pilot = (f"pilot: another action w.p. {settings.get('pilot_deviation', 0.0):g}, the previous advice w.p. "
-                 f"{settings.get('pilot_delay', 0.0):g}")
+                 f"{settings.get('pilot_delay', 0.0):g}; the companion expects another action w.p. "
+                 f"{settings.get('deviation_model', 0.1):g}")
     else:
         pilot = "the advice flown as given"
     terrain = settings.get("terrain") or "each scenario's own (embedded for the shipped ones)"
