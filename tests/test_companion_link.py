@@ -291,19 +291,29 @@ def test_commands_to_the_companion_are_acknowledged(tmp_path, w1):
     assert len(copies) == 2 and copies[1].suggested_action == first.suggested_action
 
 
+def _victim_zone_point(w1) -> tuple[float, float, float]:
+    """Victim #1's landing zone: its touchdown point (north, east) and the ground there."""
+    z = w1.landing_zones.zone_for(w1.victims[0].north, w1.victims[0].east)
+    tn, te = z.touchdown_ne
+    return tn, te, float(w1.terrain.surface(tn, te))
+
+
+def _advised_land_over(ap, tn, te, ground):
+    """Step 0 hovering 20 m over the touchdown point, in the air: the companion's advice (LAND)."""
+    ap.ready()
+    ap.position(0, tn, te, ground + 20.0, 0.0)
+    ap.mav.extended_sys_state_send(0, 2)                     # in the air
+    return ap.wait("SM2P_ADVICE", where=lambda m: m.step == 0)
+
+
 def test_a_pick_up_then_the_take_off(tmp_path, w1):
     """Hovering low and slow over Victim #1's landing zone: LAND; the autopilot then reports the aircraft
     on the ground, so the victim is on board and the advice is CLIMB (the take-off) until it is airborne."""
-    z = w1.landing_zones.zone_for(w1.victims[0].north, w1.victims[0].east)
-    tn, te = z.touchdown_ne
-    ground = float(w1.terrain.surface(tn, te))
+    tn, te, ground = _victim_zone_point(w1)
     with running_companion(tmp_path, w1) as (session, port):
         ap = FakeAutopilot(port, w1)
         try:
-            ap.ready()
-            ap.position(0, tn, te, ground + 20.0, 0.0)
-            ap.mav.extended_sys_state_send(0, 2)                     # in the air
-            land = ap.wait("SM2P_ADVICE", where=lambda m: m.step == 0)
+            land = _advised_land_over(ap, tn, te, ground)
             ap.position(1, tn, te, ground, 0.0)
             ap.mav.extended_sys_state_send(0, 1)                     # on the ground
             climb = ap.wait("SM2P_ADVICE", where=lambda m: m.step == 1)
@@ -334,18 +344,13 @@ def test_on_the_ground_the_belief_sits_on_the_terrain_and_the_take_off_climbs_to
     whatever the fix's altitude error (here +12 m); the take-off then climbs until the belief's
     5th-percentile height above the terrain reaches the steering's safety floor (50 m): CLIMB at 30 m,
     the planner's own choice again at 90 m."""
-    z = w1.landing_zones.zone_for(w1.victims[0].north, w1.victims[0].east)
-    tn, te = z.touchdown_ne
-    ground = float(w1.terrain.surface(tn, te))
+    tn, te, ground = _victim_zone_point(w1)
     seen = {}
     with running_companion(tmp_path, w1) as (session, port):
         ap = FakeAutopilot(port, w1)
         cp = session.copilot
         try:
-            ap.ready()
-            ap.position(0, tn, te, ground + 20.0, 0.0)
-            ap.mav.extended_sys_state_send(0, 2)                     # in the air
-            land = ap.wait("SM2P_ADVICE", where=lambda m: m.step == 0)
+            land = _advised_land_over(ap, tn, te, ground)
             ap.position(1, tn, te, ground + 12.0, 0.0)               # on the ground, a fix 12 m high
             ap.mav.extended_sys_state_send(0, 1)
             take_off = ap.wait("SM2P_ADVICE", where=lambda m: m.step == 1)
@@ -374,16 +379,11 @@ def test_a_land_flown_a_step_late_is_a_pick_up_all_the_same(tmp_path, w1):
     before's advice) and the companion advises again; at step 2 the autopilot reports it on the ground
     (the pilot flew the land a step late): the victim is on board, the advice is CLIMB and the belief
     sits on the terrain."""
-    z = w1.landing_zones.zone_for(w1.victims[0].north, w1.victims[0].east)
-    tn, te = z.touchdown_ne
-    ground = float(w1.terrain.surface(tn, te))
+    tn, te, ground = _victim_zone_point(w1)
     with running_companion(tmp_path, w1) as (session, port):
         ap = FakeAutopilot(port, w1)
         try:
-            ap.ready()
-            ap.position(0, tn, te, ground + 20.0, 0.0)
-            ap.mav.extended_sys_state_send(0, 2)
-            land = ap.wait("SM2P_ADVICE", where=lambda m: m.step == 0)
+            land = _advised_land_over(ap, tn, te, ground)
             ap.position(1, tn, te, ground + 20.0, 0.0)
             ap.mav.extended_sys_state_send(0, 2)                     # not down: the pilot was late
             ap.wait("SM2P_ADVICE", where=lambda m: m.step == 1)
@@ -401,17 +401,12 @@ def test_a_land_flown_a_step_late_is_a_pick_up_all_the_same(tmp_path, w1):
 def test_a_gap_after_the_take_off_advice_climbs_over_every_missed_step(tmp_path, w1, monkeypatch):
     """CLIMB advised on the ground at step 1, the next observation at step 4: the belief climbs three
     steps (the take-off's own and the gap's two), not one."""
-    z = w1.landing_zones.zone_for(w1.victims[0].north, w1.victims[0].east)
-    tn, te = z.touchdown_ne
-    ground = float(w1.terrain.surface(tn, te))
+    tn, te, ground = _victim_zone_point(w1)
     events = _belief_events(monkeypatch)
     with running_companion(tmp_path, w1) as (session, port):
         ap = FakeAutopilot(port, w1)
         try:
-            ap.ready()
-            ap.position(0, tn, te, ground + 20.0, 0.0)
-            ap.mav.extended_sys_state_send(0, 2)                     # in the air
-            land = ap.wait("SM2P_ADVICE", where=lambda m: m.step == 0)
+            land = _advised_land_over(ap, tn, te, ground)
             ap.position(1, tn, te, ground, 0.0)
             ap.mav.extended_sys_state_send(0, 1)                     # on the ground
             climb = ap.wait("SM2P_ADVICE", where=lambda m: m.step == 1)
