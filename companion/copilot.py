@@ -14,8 +14,9 @@ observation o_k (the first GLOBAL_POSITION_INT of step k):
 
 The aircraft on the ground after a pick-up is advised CLIMB (the take-off) until the autopilot's
 EXTENDED_SYS_STATE says it is in the air, and then until the belief is above the steering's safety
-floor (the climb-out); on the ground the belief sits on the terrain (_ground_belief). A missed observation (a lost packet, a late join) steps the
-belief through the gap with the last advice (the pilot keeps it) and re-plans. The first advice waits
+floor (the climb-out); on the ground the belief sits on the terrain (_ground_belief). A missed
+observation (a lost packet, a late join) steps the belief through the gap with the last advice (the
+pilot keeps it) and re-plans. The first advice waits
 up to `mission_wait_s` for the mission (victims and hospital); without it the companion says so and
 plans with what it has (the scenario's hospital; no victims).
 
@@ -343,11 +344,7 @@ class Copilot:
         if gap > 1:
             self.stats.gaps += 1     # observations were missed: the pilot kept the last advice over the gap
         if kind == "land":
-            landed = self.observer.on_ground_at(obs.step)
-            if landed is None:   # no landed state reported: down and still, where the land was advised
-                ground = float(self.world.terrain.surface(obs.vector[0], obs.vector[1]))
-                landed = obs.vector[2] - ground < 15.0 and obs.ground_speed_mps < 1.0
-            if landed and gap >= 1:
+            if self._on_ground_now(obs) and gap >= 1:
                 self._touched_down(obs, what.mission_action.victim, step)
                 return
             # The pilot did not land (or the landing did not take): the belief steps with a hover
@@ -422,7 +419,8 @@ class Copilot:
         self._ground_belief(obs)
 
     def _on_ground_now(self, obs: Observation) -> bool:
-        """The autopilot's landed state for this step; without one, down within 15 m of the ground and still."""
+        """The autopilot's landed state for this step; without one (no EXTENDED_SYS_STATE), down within
+        15 m of the ground and still."""
         landed = self.observer.on_ground_at(obs.step)
         if landed is None:
             ground = float(self.world.terrain.surface(obs.vector[0], obs.vector[1]))
