@@ -165,11 +165,12 @@ def test_mavproxy_param_module_and_the_sm2p_module(tmp_path):
     from companion.mavproxy_sm2p import ACTIONS
 
     assert m.group(2).strip() == ACTIONS[a.suggested_action]
-    # The distance from the belief mean to the target, on the WGS84 ellipsoid (the module's sphere is
-    # within a few metres of it over a few km).
+    # The distance from the belief mean to the target, on the WGS84 ellipsoid: the module prints it to
+    # 0.1 km (0.05 of rounding) on a sphere, which is within 0.5 % of the ellipsoid at this latitude (a
+    # 7.46 km distance printed 7.4 once: 0.06 km flat was too tight for a far target).
     _, _, d = Geod(ellps="WGS84").inv(a.mean_lon * 1e-7, a.mean_lat * 1e-7, a.mission_target_lon * 1e-7,
                                       a.mission_target_lat * 1e-7)
-    assert float(m.group(4)) == pytest.approx(d / 1000, abs=0.06)
+    assert float(m.group(4)) == pytest.approx(d / 1000, abs=0.05 + 0.005 * d / 1000 + 1e-9)
     assert int(m.group(5)) == round(a.position_std)
     assert re.search(r"SM2P belief: spread \d+\.\d m horizontal", text)
     assert re.search(r"SM2P computer: CPU \d+ % .*RAM \d+/\d+ MiB", text)
