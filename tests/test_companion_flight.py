@@ -256,15 +256,21 @@ def test_fly_interrupted_keeps_what_it_flew(tmp_path):
     import time
 
     cmd = [sys.executable, "-m", "companion.cli", "fly", "--out-dir", str(tmp_path), "--run-name", "f", "--no-map",
-           "--quiet", "--episodes", "24", "--particles", "300"]
+           "--quiet", "--episodes", "24", "--particles", "300", "--realtime", "10"]
+    # Real time x10 (0.5 s a step), not lockstep: a lockstep flight at 24 episodes a step can run to its end (a
+    # failure) between two polls of the summary, and the signal then interrupts nothing (CI, 2026-12-17).
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 120
+        # Cold caches (this test alone) build the roadmap and compile both processes' kernels first.
+        deadline = time.monotonic() + 480
         summary = tmp_path / "f-companion.json"
-        while time.monotonic() < deadline:       # flying: the companion has advised a few steps
-            if summary.exists() and json.loads(summary.read_text() or "{}").get("advice_sent", 0) >= 3:
+        advised = 0
+        while time.monotonic() < deadline and proc.poll() is None:   # flying: the companion has advised a few steps
+            advised = json.loads(summary.read_text() or "{}").get("advice_sent", 0) if summary.exists() else 0
+            if advised >= 4:
                 break
             time.sleep(0.2)
+        assert advised >= 4 and proc.poll() is None, f"not flying when the signal was due: {advised} advices"
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=60)
     finally:
