@@ -52,6 +52,10 @@ from scenarios.no_fly import ZoneSet
 # A take-off's climb-out advices at most (the take-off's own included): from the ground 30 m a step,
 # the 50 m safety floor is two; a pilot who keeps deviating gets the planner back after the fourth.
 CLIMB_OUT_MAX_STEPS = 4
+# How long a step may wait for the autopilot's landed state where a touch-down or lift-off is possible
+# (Copilot._awaiting_landed_state): the SITL sends it within a millisecond of the position, ArduPilot's
+# EXTENDED_SYS_STATE stream runs at 2-10 Hz; a quarter of the 0.4-1 s budget.
+LANDED_STATE_WAIT_S = 0.25
 
 
 @dataclass(frozen=True)
@@ -131,6 +135,7 @@ class Copilot:
         self.victim_seqs: dict[tuple, int] = {}     # (lat, lon) -> mission item seq
         self.pending_updates: list = []
         self.pending_obs: Observation | None = None
+        self.pending_obs_wall = 0.0       # when it arrived (self.clock)
         self.first_obs_wall: float | None = None
         self.executing = None             # (step, kind, decision or action)
         self.on_ground = False
@@ -198,7 +203,7 @@ class Copilot:
                 self.have_victims = True
             elif u.kind == "hospital":
                 self.have_hospital = True
-        if self.pending_obs is None or not self._ready():
+        if self.pending_obs is None or not self._ready() or self._awaiting_landed_state():
             return False
         obs, self.pending_obs = self.pending_obs, None
         self._step(obs)
@@ -214,6 +219,7 @@ class Copilot:
             if obs is not None:
                 # A newer step replaces one never acted on; _finish_previous steps the belief over it.
                 self.pending_obs = obs
+                self.pending_obs_wall = self.clock()
                 self.stats.steps_observed += 1
                 if self.first_obs_wall is None:
                     self.first_obs_wall = self.clock()
@@ -238,6 +244,23 @@ class Copilot:
         self.status.known = set(range(len(self.world.victims)))
         self.stats.reboots += 1
         self._warn("autopilot rebooted: a new flight")
+
+    def _awaiting_landed_state(self) -> bool:
+        """Whether to hold the step a moment for the autopilot's landed state of this step.
+
+        An autopilot that reports EXTENDED_SYS_STATE sends it after the step's GLOBAL_POSITION_INT (the
+        SITL in the same burst), so a step handled on the position alone would not know yet whether the
+        aircraft is down; the down-and-still rule cannot tell either when the reported velocity is noisy
+        (0-10 m/s on the ground). In real time that left the companion advising land to an aircraft
+        sitting on the zone, a step after the other. Only where a touch-down or a lift-off can happen:
+        a land or take-off in flight, a pick-up, on the ground; at most LANDED_STATE_WAIT_S."""
+        obs = self.pending_obs
+        if not self.observer.reports_landed_state or self.observer.on_ground_at(obs.step) is not None:
+            return False
+        ex = self.executing
+        landing_possible = self.on_ground or (ex is not None and (
+            ex[1] in ("land", "takeoff") or (ex[1] == "tree" and ex[2].mission_action.kind == "pickup")))
+        return landing_possible and self.clock() - self.pending_obs_wall < LANDED_STATE_WAIT_S
 
     def _ready(self) -> bool:
         """The first advice needs the mission (or the wait for it to have expired)."""

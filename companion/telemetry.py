@@ -69,6 +69,7 @@ class StepObserver:
         self.state = TelemetryState()
         self.last_reason = ""
         self.rebooted = False            # set when a new boot was seen; the caller clears it
+        self._landed_state_seen = False  # an EXTENDED_SYS_STATE has arrived (kept over a reboot)
 
     def _reject(self, why: str) -> None:
         self.state.rejected[why] = self.state.rejected.get(why, 0) + 1
@@ -132,7 +133,13 @@ class StepObserver:
             return "relocated"
         return "jump"
 
+    @property
+    def reports_landed_state(self) -> bool:
+        """The autopilot has sent a landed state (EXTENDED_SYS_STATE) at least once."""
+        return self._landed_state_seen
+
     def on_extended_sys_state(self, msg) -> None:
+        self._landed_state_seen = True
         self.state.landed_state = int(msg.landed_state)
         self.state.landed_state_ms = self.last_ms
 

@@ -374,6 +374,32 @@ def test_on_the_ground_the_belief_sits_on_the_terrain_and_the_take_off_climbs_to
     assert not high.flags & 2 and cp.stats.faults == 0 and cp.stats.takeoffs == 1
 
 
+def test_a_landed_state_that_follows_the_position_is_waited_for(tmp_path, w1):
+    """LAND advised at step 0; step 1's position puts the aircraft on the ground with a noisy velocity
+    (4 m/s: the down-and-still rule cannot tell), and the autopilot's ON_GROUND comes 0.1 s after it, as
+    an autopilot's EXTENDED_SYS_STATE follows its position: the companion waits for it and sees the
+    touch-down (CLIMB, the victim on board), where deciding on the position alone advised LAND again
+    (real-time flights: LAND to an aircraft sitting on the zone, step after step). At step 2 no landed
+    state comes at all: the advice comes all the same (the wait is bounded)."""
+    tn, te, ground = _victim_zone_point(w1)
+    with running_companion(tmp_path, w1) as (session, port):
+        ap = FakeAutopilot(port, w1)
+        try:
+            land = _advised_land_over(ap, tn, te, ground)
+            ap.position(1, tn, te, ground + 6.0, 0.0, speed=4.0)
+            early = [m for m in ap.pump(0.1) if m.get_type() == "SM2P_ADVICE" and m.step == 1]
+            ap.mav.extended_sys_state_send(0, 1)                     # on the ground, after the position
+            climb = early[0] if early else ap.wait("SM2P_ADVICE", where=lambda m: m.step == 1)
+            ap.position(2, tn, te, ground + 30.0, 0.0)               # no landed state this step
+            later = ap.wait("SM2P_ADVICE", where=lambda m: m.step == 2)
+        finally:
+            ap.close()
+    assert land.suggested_action == int(Action.LAND)
+    assert climb.suggested_action == int(Action.CLIMB) and climb.flags & 8           # goal conditions met
+    assert [p["victim"] for p in session.copilot.stats.pickups] == ["Victim #1 (item 0)"]
+    assert later.suggested_action == int(Action.CLIMB)                              # the climb-out goes on
+
+
 def test_a_land_flown_a_step_late_is_a_pick_up_all_the_same(tmp_path, w1):
     """LAND advised at step 0; the aircraft is still in the air at step 1 (the pilot flew the step
     before's advice) and the companion advises again; at step 2 the autopilot reports it on the ground
