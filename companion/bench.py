@@ -10,8 +10,10 @@ most steps that is the belief update, ABT's root move and the argmax; on steps t
 The flood: from step `--flood-at` on, a process of its own (companion/flood.py) sends `--flood-rate`
 messages a second (ATTITUDE claiming the vehicle's system id: they pass every filter of the link) to
 the companion's port for `--flood-seconds`. `advice_latency_ms_p99` is over the steps outside the
-flood; `flood_advice_late_ms` is the worst latency of a step observed during the flood minus the
-median latency of the steps outside it (how much later than usual the pilot got the advice).
+flood; `flood_advice_late_ms` is the worst lateness of a step observed during the flood minus the
+median lateness of the steps outside it (how much later than usual the pilot got the advice), where a
+step's lateness is its latency less the planning its advice waits for by design (a fresh tree's budget,
+a thin root's top-up: the companion's summary, `decision_ms`).
 """
 from __future__ import annotations
 
@@ -92,17 +94,22 @@ def _fly_with_flood(cmd: list[str], args) -> tuple[int, str, str, dict]:
     return proc.returncode, out, "".join(err_lines), report
 
 
-def _flood_figures(lat: dict, sent: dict, flood: dict) -> tuple[dict, dict]:
-    """(figures, the latencies of the steps outside the flood)."""
+def _flood_figures(lat: dict, sent: dict, flood: dict, decision_ms: dict) -> tuple[dict, dict]:
+    """(figures, the latencies of the steps outside the flood). A step's lateness is its latency less
+    the planning its advice waits for by design (`decision_ms`: a fresh tree's budget, a thin root's
+    top-up, from the companion's summary), so a flood that happens to cover a fresh tree's step is not
+    counted late by that budget."""
     if not flood:
         return {"flood_rate_achieved": None, "flood_steps": 0, "flood_advice_late_ms": None}, lat
     inside = {k: v for k, v in lat.items() if flood["t_first"] <= sent.get(k, -1.0) <= flood["t_last"]}
     outside = {k: v for k, v in lat.items() if k not in inside}
-    base = float(np.median(list(outside.values()))) if outside else float("nan")
-    worst = max(inside.values()) if inside else float("nan")
+    late = {k: v - float(decision_ms.get(str(k), 0.0)) for k, v in lat.items()}
+    base = float(np.median([late[k] for k in outside])) if outside else float("nan")
+    worst_step = max(inside, key=lambda k: late[k]) if inside else None
+    worst = late[worst_step] if inside else float("nan")
     return {"flood_rate_achieved": flood.get("rate_achieved"), "flood_frames_sent": flood.get("frames_sent"),
-            "flood_steps": len(inside), "flood_advice_latency_ms_max": round(worst, 1),
-            "flood_advice_late_ms": round(worst - base, 1)}, outside
+            "flood_steps": len(inside), "flood_advice_latency_ms_max": round(max(inside.values()), 1) if inside else None,
+            "flood_advice_late_ms": round(worst - base, 1), "flood_worst_step": worst_step}, outside
 
 
 def main_bench(args) -> int:
@@ -119,7 +126,8 @@ def main_bench(args) -> int:
         sent: dict = {}
         lat = step_latencies(Path(tmp) / "bench.tlog", sent)
         outcome = json.loads((Path(tmp) / "bench.json").read_text())
-    flood_figures, quiet = _flood_figures(lat, sent, flood)
+        decision_ms = json.loads((Path(tmp) / "bench-companion.json").read_text()).get("decision_ms", {})
+    flood_figures, quiet = _flood_figures(lat, sent, flood, decision_ms)
     values = np.array(sorted(quiet.values())) if quiet else np.array([np.nan])
     window_ms = 5000.0 / args.speedup
     print(json.dumps({

@@ -82,6 +82,9 @@ class CopilotStats:
     pickups: list = field(default_factory=list)
     repairs: list = field(default_factory=list)   # ABT's repair report of each zone change applied to a tree
     planning_ms: list = field(default_factory=list)
+    # Per step: the planning done between the observation and the advice (a fresh tree's budget, a thin
+    # root's top-up), which the advice waits for by design; `sm2p bench companion` subtracts it.
+    decision_ms: dict = field(default_factory=dict)
     episodes: list = field(default_factory=list)
     update_ms: list = field(default_factory=list)
     warnings: list = field(default_factory=list)
@@ -652,6 +655,7 @@ class Copilot:
         self.agent.begin(decision)
         self.executing = (obs.step, "land" if decision.action == Action.LAND else "tree", decision)
         self.stats.planning_ms.append(round(planning_ms, 1))
+        self.stats.decision_ms[obs.step] = round(1e3 * planner.decision_s, 1)
         self.stats.episodes.append(int(episodes))
         self.last_good = advice
         return advice
@@ -857,6 +861,7 @@ class Copilot:
                 "repairs": s.repairs,
                 "mean_planning_ms": mean(s.planning_ms), "mean_episodes_per_step": mean(s.episodes),
                 "mean_belief_update_ms": mean(s.update_ms), "telemetry_rejected": dict(self.observer.state.rejected),
+                "decision_ms": {str(k): v for k, v in s.decision_ms.items()},
                 "interval_results": {str(k): v for k, v in self.link.interval_results.items()},
                 "autopilot": list(self.link.autopilot) if self.link.autopilot else None,
                 "victims": [v.name for v in self.world.victims], "zones": sorted(self.zone_keys.values()),

@@ -106,3 +106,21 @@ def test_a_budget_that_cannot_fit_the_window_is_a_usage_error():
         speedup, budget = 20.0, 0.4
     with pytest.raises(UserError, match="--budget 0.4"):
         check_args(Args())
+
+
+def test_flood_lateness_discounts_the_planning_an_advice_waits_for_by_design():
+    """Steps 0-5, the flood over steps 2-3. Step 3 started a fresh tree (400 ms planned after its
+    observation): its 430 ms latency is 30 ms of lateness, step 2's 90 ms is 90; outside the flood the
+    latenesses are 20, 30, 120 - 100 (a top-up) = 20 and 40, median 25: late by 90 - 25 = 65 ms, the
+    worst step 2. Without the discount step 3 would count 430 - 35 = 395 ms late."""
+    from companion.bench import _flood_figures
+
+    lat = {0: 20.0, 1: 30.0, 2: 90.0, 3: 430.0, 4: 120.0, 5: 40.0}
+    sent = {k: 10.0 + k for k in lat}
+    flood = {"t_first": 11.5, "t_last": 13.5, "rate_achieved": 10000.0, "frames_sent": 20000}
+    figures, outside = _flood_figures(lat, sent, flood, {"3": 400.0, "4": 100.0})
+    assert sorted(outside) == [0, 1, 4, 5]
+    assert figures["flood_steps"] == 2 and figures["flood_worst_step"] == 2
+    assert figures["flood_advice_late_ms"] == 65.0 and figures["flood_advice_latency_ms_max"] == 430.0
+    plain, _ = _flood_figures(lat, sent, flood, {})
+    assert plain["flood_advice_late_ms"] == 430.0 - 35.0 and plain["flood_worst_step"] == 3

@@ -242,3 +242,79 @@ def test_the_pilot_in_the_transition_flies_another_manoeuvre_at_its_rate(world, 
     mine = plain.step_with_outcome(rows[:50], np.full(50, advised), np.random.default_rng(6))[0]
     theirs = world.model.step(rows[:50], int(Action.ACCELERATE), np.random.default_rng(6))
     assert np.array_equal(mine, theirs)
+
+
+def test_the_pilot_may_not_fly_a_land_and_the_land_value_knows_it(world, guide):
+    """pilot_deviation_prob = 0.3, as sim_bridge/pilot.py's pilot: of 20,000 rows advised 'land' 40 m
+    over the touchdown point at rest about 70 % land (+10,000, terminal) and the rest fly one of the six
+    manoeuvres, each about 5 % (turn right included), for the step's reward; pilot=False lands every
+    row. The land's value then mixes: 0.7 x 10,000 + 0.3 x the mean of the tree's six manoeuvre values
+    (an untried one counts as the best's), by hand."""
+    from dataclasses import replace as dc_replace
+    from types import SimpleNamespace
+
+    from planners.heli.config import HeliPOMDPConfig
+    from planners.heli.online import OnlinePlanner
+
+    tn, te, _ = guide.leg.points[-1]
+    ground = float(world.terrain.surface(tn, te))
+    act = guide.mission_action(np.array([[tn, te, 300.0, 0, 0, 80, 800]]))
+    p = HeliPOMDP(world, guide.table(act), landing_zone_id=guide.leg.zone_id, local_centre=(tn, te),
+                  config=dc_replace(HeliPOMDPConfig(), pilot_deviation_prob=0.3))
+    rows = np.repeat(make_state(tn, te, ground + 40.0, 0.3, 0.0, 80.0, 800.0)[None, :], 20_000, axis=0)
+    land = np.full(rows.shape[0], p.land_index)
+    nxt, _, rew, term, out = p.step_with_outcome(rows, land, np.random.default_rng(3))
+    landed = out == OUT_LANDED
+    assert landed.mean() == pytest.approx(0.7, abs=0.015)
+    assert np.all(rew[landed] == 10_000.0) and np.all(term[landed])
+    flew = ~landed & (out == OUT_NONE)
+    assert np.all(rew[flew] == -10.0)
+    dv, dh = nxt[:, 4], nxt[:, 2] - rows[:, 2]
+    dy = np.degrees(np.angle(np.exp(1j * (nxt[:, 3] - rows[:, 3]))))
+    effect = np.column_stack([dv / 20, -dv / 20 + 0.5, dh / 30, -dh / 30, -dy / 20, dy / 20])
+    which = np.argmax(effect, axis=1)[~landed]
+    for i in range(6):                                   # each manoeuvre about 0.3 / 6 of all rows
+        assert (which == i).sum() / rows.shape[0] == pytest.approx(0.05, abs=0.008), i
+    assert np.all(p.step_with_outcome(rows, land, np.random.default_rng(3), pilot=False)[4] == OUT_LANDED)
+
+    stub = SimpleNamespace(problem=p, belief=SimpleNamespace(particles=rows[:200], weights=np.ones(200)))
+    q = np.array([100.0, 200.0, 300.0, -50_000.0, 500.0, 600.0])
+    counts = np.array([5, 5, 5, 5, 5, 0])
+    value = OnlinePlanner._refusable_land_value(stub, q, counts, 900.0)
+    assert value == pytest.approx(0.7 * 10_000.0 + 0.3 * (100 + 200 + 300 - 50_000 + 500 + 900) / 6)
+
+
+def test_a_pilot_who_may_deviate_gets_margins_on_the_landing_approach(world, guide):
+    """The controller of the rollouts with pilot_deviation_prob > 0 (SteeringParams.packed): at rest
+    60 m over the touchdown point it lands where without a pilot it descends first (30 m over the zone
+    one descent flown by mistake would hit it: the floor is 30 + 10 + 5 = 45 m, the land 70 m); 80 m up
+    both descend (50 m stays above that floor). At 60 m/s straight at the point, 200 m (two hops) plus
+    the 600 m braking distance plus one step at speed (300 m) out, it brakes where without a pilot it
+    holds its speed (descending toward the approach height) until 800 m: braking one step early."""
+    from dataclasses import replace as dc_replace
+
+    from planners.heli.config import HeliPOMDPConfig
+    from planners.heli.steering import brake_distance
+
+    tn, te, _ = guide.leg.points[-1]
+    ground = float(world.terrain.surface(tn, te))
+    act = guide.mission_action(np.array([[tn, te, 300.0, 0, 0, 80, 800]]))
+
+    def problem(p):
+        return HeliPOMDP(world, guide.table(act), landing_zone_id=guide.leg.zone_id, local_centre=(tn, te),
+                         config=dc_replace(HeliPOMDPConfig(), pilot_deviation_prob=p))
+
+    plain, wary = problem(0.0), problem(0.2)
+
+    def actions(state):
+        return (Action(int(plain.controller_actions(state[None, :])[0])),
+                Action(int(wary.controller_actions(state[None, :])[0])))
+
+    assert actions(make_state(tn, te, ground + 60.0, 0.3, 0.0, 80.0, 800.0)) == (Action.DESCEND, Action.LAND)
+    assert actions(make_state(tn, te, ground + 80.0, 0.3, 0.0, 80.0, 800.0)) == (Action.DESCEND, Action.DESCEND)
+    assert brake_distance(60.0, 5.0, 20.0) == 600.0
+    for along, expected in ((1100.0, (Action.DESCEND, Action.DECELERATE)),
+                            (800.0, (Action.DECELERATE, Action.DECELERATE))):
+        n = tn - along                                     # from the south, heading north (yaw 0)
+        high = max(float(world.terrain.surface(n + x, te)) for x in np.arange(0.0, along + 400.0, 50.0))
+        assert actions(make_state(n, te, high + 120.0, 0.0, 60.0, 80.0, 800.0)) == expected, along

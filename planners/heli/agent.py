@@ -29,6 +29,7 @@ from scenarios.helicopter import SPEED, Action
 
 UNFLYABLE_PARTICLES = 64   # belief particles whose guided rollouts test the current move each step
 UNFLYABLE_CRASH_FRACTION = 0.25   # a move is doomed when more of them than this end in a collision
+AT_NEW_ROOT = -1             # Agent._next_index after an observation: decide() picks the new root's best action
 
 
 @dataclass
@@ -93,7 +94,9 @@ class MissionAgent:
         self.planner: OnlinePlanner | None = None
         self._planner_key = None
         self.mission_action = None
-        self._next_index: int | None = None   # best action after the last observation
+        # The action decided at the current root; AT_NEW_ROOT after an observation moved the tree (the
+        # decision tops up a thin root first); None when there is no tree to decide from.
+        self._next_index: int | None = None
         self._doomed: list[bool] = []        # recent steps: did following the route's steering crash?
 
     # ----- the POMDP of a mission action -----------------------------------------------------
@@ -146,6 +149,9 @@ class MissionAgent:
             index = planner.problem.action_index(env_action)
         elif fresh or changed or self._next_index is None:
             index = planner.plan(o.budget())
+        elif self._next_index == AT_NEW_ROOT:
+            planner.top_up_thin_root()
+            index = planner.best_action()
         else:
             index = self._next_index
         self._next_index = index
@@ -193,7 +199,7 @@ class MissionAgent:
             self.belief.update(observation)
             return None
         timing = d.planner.end(observation, stop_now=stop_now)
-        self._next_index = d.planner.best_action()
+        self._next_index = AT_NEW_ROOT
         return timing
 
     def abandon_step(self) -> None:

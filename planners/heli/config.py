@@ -57,7 +57,8 @@ class HeliPOMDPConfig:
     # Expected steps of the landing itself (brake, descend, land) added to the cost-to-go of a pick-up.
     landing_steps: float = 6.0
     # The pilot in the transition: with this probability a step flies another manoeuvre than the one
-    # chosen (uniformly; never a land), as sim_bridge/pilot.py's pilot does. The agent sets it from
+    # chosen (uniformly; never a land, and a land advised may be flown as any manoeuvre), as
+    # sim_bridge/pilot.py's pilot does. The agent sets it from
     # the belief's deviation model (planners.belief.BeliefConfig.deviation_prob), so the tree and
     # the belief assume the same pilot; 0 (sm2p plan: no pilot) leaves the model's streams unchanged.
     pilot_deviation_prob: float = 0.0
@@ -78,7 +79,7 @@ class HeliPOMDPConfig:
 (S_DT, S_VMAX, S_ACCEL, S_CLIMB, S_TURN, S_RADIUS, S_CRUISE_CLEAR, S_FINAL_CLEAR, S_FINAL_RADIUS,
  S_LOOKAHEAD, S_SAMPLE, S_HEADING_TOL, S_ALT_TOL, S_SPEED_TOL, S_LAND_AGL, S_LAND_SPEED, S_SAFETY_CLEAR,
  S_STOP_TURN, S_CRUISE_SPEED, S_FINAL_FLOOR, S_FINAL_FLOOR_RADIUS, S_CREEP, S_SLOW_HOPS, S_ZONE_KEEP,
- S_COUNT) = range(25)
+ S_DEV_STEPS, S_COUNT) = range(26)
 
 
 @dataclass(frozen=True)
@@ -123,8 +124,15 @@ class SteeringParams:
     # collision sphere) from every zone on its heading, and at rest holds (decelerate: no speed noise)
     # rather than creep on the noise toward one within two creep steps.
     zone_keep_m: float = 50.0
+    # A pilot who may fly another manoeuvre than advised (HeliPOMDPConfig.pilot_deviation_prob > 0)
+    # makes these margins (packed(..., pilot_deviates=True)): over the zone the floor keeps one
+    # descent (30 m) plus the sphere plus this above the ground, the hover there and the land it
+    # ends with move up with it; the landing approach brakes one more step at its speed early and
+    # checks the terrain that far beyond its braking path (a decelerate flown as a hold or an
+    # accelerate: the deviations that overshot the touchdown point into the slope beyond it).
+    deviation_floor_margin_m: float = 5.0
 
-    def packed(self, vehicle: VehicleParams) -> np.ndarray:
+    def packed(self, vehicle: VehicleParams, pilot_deviates: bool = False) -> np.ndarray:
         p = np.zeros(S_COUNT)
         p[S_DT] = vehicle.dt_s
         p[S_VMAX] = vehicle.v_max
@@ -150,4 +158,11 @@ class SteeringParams:
         p[S_CREEP] = self.creep_speed_mps
         p[S_SLOW_HOPS] = self.slow_approach_hops
         p[S_ZONE_KEEP] = self.zone_keep_m
+        if pilot_deviates:
+            descent = vehicle.climb_rate * vehicle.dt_s
+            p[S_FINAL_FLOOR] = max(self.final_floor_m, descent + vehicle.radius_m + self.deviation_floor_margin_m)
+            p[S_FINAL_CLEAR] = max(self.final_clearance_m, p[S_FINAL_FLOOR] + 10.0)
+            # A descent from at or above the floor plus one descent ends at or below this: it lands.
+            p[S_LAND_AGL] = max(self.land_agl_m, p[S_FINAL_FLOOR] + descent - 5.0)
+            p[S_DEV_STEPS] = 1.0
         return p

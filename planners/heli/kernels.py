@@ -102,10 +102,14 @@ def transition_reward(src, k, dst, j, action, hit, Q, W, L, G):
 @njit(cache=True, fastmath=FASTMATH, inline="always")
 def flown_action(advised, deviation_prob, rng):
     """The action the pilot flies: with `deviation_prob` another manoeuvre than the advised one,
-    uniformly (sim_bridge/pilot.py's model; a pilot never lands by mistake, nor fails to land when
-    told). No draw at all when the probability is 0, so a model without a pilot keeps its streams."""
-    if advised == LAND or deviation_prob <= 0.0 or rng.random() >= deviation_prob:
+    uniformly, as sim_bridge/pilot.py's pilot does: one of the six manoeuvres other than an advised
+    manoeuvre, any of the six instead of a hold or a land (a pilot never lands by mistake, but may not
+    land when told). No draw at all when the probability is 0, so a model without a pilot keeps its
+    streams."""
+    if deviation_prob <= 0.0 or rng.random() >= deviation_prob:
         return advised
+    if advised >= NUM_MANOEUVRES:
+        return rng.integers(0, NUM_MANOEUVRES)
     other = rng.integers(0, NUM_MANOEUVRES - 1)
     return other + 1 if other >= advised else other
 
@@ -117,8 +121,10 @@ def step_kernel(states, actions, action_ids, rates, ctrl_sigma, obs_sigma, rng, 
     then eq. 3 observations, collision codes, rewards and terminal flags."""
     m = states.shape[0]
     dt, vmax, burn = Q[Q_DT], Q[Q_VMAX], Q[Q_FUEL_BURN]
+    flown = np.empty(m, np.int64)  # the reward is the flown action's (a land the pilot did not fly lands nothing)
     for k in range(m):
         a = flown_action(action_ids[actions[k]], Q[Q_PILOT_DEV], rng)
+        flown[k] = a
         if a == LAND:  # a vertical touch-down where the aircraft is: the state is held
             for c in range(states.shape[1]):
                 out_states[k, c] = states[k, c]
@@ -130,7 +136,7 @@ def step_kernel(states, actions, action_ids, rates, ctrl_sigma, obs_sigma, rng, 
     hits = hit_codes(out_states, W, Q[Q_RADIUS])
     two_pi = 2.0 * np.pi
     for k in range(m):
-        r, term, outcome = transition_reward(states, k, out_states, k, action_ids[actions[k]], hits[k], Q, W, L, G)
+        r, term, outcome = transition_reward(states, k, out_states, k, flown[k], hits[k], Q, W, L, G)
         out_reward[k] = r
         out_terminal[k] = term
         out_outcome[k] = outcome
@@ -184,10 +190,10 @@ def rollout_kernel(states, depth, rates, ctrl_sigma, rng, Q, W, L, G, P, out_val
         for j in range(n_alive):
             k = alive[j]
             a = policy_one(cur, k, Q, W, L, G, P)
-            acts[j] = a
             for c in range(cur.shape[1]):
                 buf[j, c] = cur[k, c]
             a = flown_action(a, Q[Q_PILOT_DEV], rng)
+            acts[j] = a
             if a != LAND:
                 alpha = rates[a, 0] + ctrl_sigma[0] * rng.standard_normal()
                 dh = rates[a, 1] + ctrl_sigma[1] * rng.standard_normal()

@@ -29,6 +29,7 @@ import numpy as np
 
 from planners.abt import ABTConfig, ABTPlanner, Budget
 from planners.heli.abt_backup import MaxBackupABTPlanner
+from planners.heli.kernels import NUM_MANOEUVRES
 from planners.belief import SIRBelief, UpdateInfo
 
 
@@ -103,7 +104,7 @@ class StepTiming:
     belief_info: UpdateInfo | None = None
     tree_particles: int = 0
     root_visits: int = 0              # after the root move (before any top-up)
-    top_up_episodes: int = 0          # planned at a thin new root before the advice (thin_root_fraction)
+    top_up_episodes: int = 0          # planned at a thin new root before the advice (top_up_thin_root)
 
 
 class OnlinePlanner:
@@ -172,10 +173,23 @@ class OnlinePlanner:
             # exact: compare with the smaller of Q-hat and an unbiased estimate of the best manoeuvre
             # (one step of it from the filter's particles, then the mission-guided rollout).
             q_best = min(q_best, self._continuation_value(best))
-            self.last_land_value = self.problem.land_value(self.belief.particles, self.belief.weights)
+            self.last_land_value = self._refusable_land_value(q, counts, q_best)
             if self.last_land_value >= q_best:
                 return self.problem.land_index
         return best
+
+    def _refusable_land_value(self, q: np.ndarray, counts: np.ndarray, q_best: float) -> float:
+        """Q(b, land) with the model's pilot: the land flown w.p. 1 - p, else one of the six manoeuvres
+        (uniformly, kernels.flown_action) and the tree's value of it (an untried one: the best's).
+        Low over the zone the descend among them hits the ground: a land is advised where a pilot who
+        does not fly it survives."""
+        flown = self.problem.land_value(self.belief.particles, self.belief.weights)
+        p = self.problem.config.pilot_deviation_prob
+        if p <= 0.0:
+            return flown
+        manoeuvres = np.flatnonzero(self.problem.action_ids[:self.problem.num_actions] < NUM_MANOEUVRES)
+        values = np.where(counts[manoeuvres] > 0, q[manoeuvres], q_best)
+        return (1.0 - p) * flown + p * float(values.mean())
 
     def _continuation_value(self, action: int) -> float:
         states = self.belief.sample(self.config.land_check_particles, self.rng)
@@ -320,20 +334,21 @@ class OnlinePlanner:
         timing.root_move_ms = 1e3 * (time.perf_counter() - t0)
         timing.tree_particles = self.abt.num_root_particles
         self._action = None
-        self._top_up_thin_root(timing)
+        timing.root_visits = int(self.abt.action_values()[1].sum())
         return timing
 
-    def _top_up_thin_root(self, timing: StepTiming) -> None:
-        """See OnlineConfig.thin_root_fraction."""
-        f, b = self.config.thin_root_fraction, self._budget
-        timing.root_visits = int(self.abt.action_values()[1].sum())
+    def top_up_thin_root(self) -> None:
+        """Before advising from the root the last observation moved to (see
+        OnlineConfig.thin_root_fraction): counted as decision-time planning, as a fresh tree's plan
+        is. The caller skips it when the tree is replaced anyway (a new mission action, a change)."""
+        timing, f, b = self._timing, self.config.thin_root_fraction, self._budget
         if f <= 0 or b is None or timing.episodes == 0 or timing.root_visits >= f * timing.episodes:
             return
         extra = Budget(seconds=f * b.seconds) if b.seconds is not None else \
             Budget(episodes=max(1, int(f * b.episodes)))
         report = self.abt.improve(extra)
         timing.top_up_episodes = report.episodes
-        self._count(report)
+        self._count_decision(report)
 
     def _snap(self, action: int, observation: np.ndarray) -> np.ndarray:
         """The representative observation of the root's (action) child nearest to `observation`, when

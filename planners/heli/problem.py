@@ -111,7 +111,7 @@ class HeliPOMDP:
         self._rates = self.model.vehicle.rates()
         self._ctrl_sigma = self.model.noise.control_sigmas()
         self._obs_sigma = self.model.noise.observation_sigmas()
-        self._P = self.steering.packed(self.model.vehicle)
+        self._P = self.steering.packed(self.model.vehicle, pilot_deviates=self.config.pilot_deviation_prob > 0.0)
         self._L = locator_arrays(world, self.landing_zone_id if self.landing else None)
         self._rollout_rng = np.random.default_rng(rollout_seed)
         self.rollout_steps = 0       # model steps simulated inside heuristic_value (ABT does not see them)
@@ -212,8 +212,9 @@ class HeliPOMDP:
         nxt, obs, rew, term, _ = self.step_with_outcome(states, actions, rng)
         return StepResult(nxt, obs, rew, term)
 
-    def step_with_outcome(self, states, actions, rng):
-        """step() plus the outcome code of each row (kernels.OUT_*)."""
+    def step_with_outcome(self, states, actions, rng, pilot: bool = True):
+        """step() plus the outcome code of each row (kernels.OUT_*). pilot=False: the actions as
+        chosen, whatever the model's pilot deviation rate."""
         if self.world.zones.version != self._zones_version:
             self.refresh_zones()
         if states.dtype != np.float64 or not states.flags.c_contiguous:
@@ -227,7 +228,11 @@ class HeliPOMDP:
         rew = np.empty(m)
         term = np.empty(m, dtype=np.bool_)
         outcome = np.empty(m, dtype=np.int64)
-        step_kernel(states, acts, self.action_ids, self._rates, self._ctrl_sigma, self._obs_sigma, rng, self._Q,
+        q = self._Q
+        if not pilot and q[Q_PILOT_DEV] > 0.0:
+            q = q.copy()
+            q[Q_PILOT_DEV] = 0.0
+        step_kernel(states, acts, self.action_ids, self._rates, self._ctrl_sigma, self._obs_sigma, rng, q,
                     self._W, self._L, self._G, nxt, obs, rew, term, outcome)
         return nxt, obs, rew, term, outcome
 
@@ -297,15 +302,16 @@ class HeliPOMDP:
         return np.exp(ll - ll.max()) if ll.size else ll
 
     def land_value(self, states: np.ndarray, weights: np.ndarray | None = None) -> float:
-        """Q(b, land) of the belief given by `states` (and weights): land is terminal, so this is the
-        expected immediate reward, exactly -- of the belief raised by `land_decision_margin_m`
-        (HeliPOMDPConfig), a conservative value of the real one."""
+        """The value of a land the pilot flies from the belief given by `states` (and weights): land is
+        terminal, so this is the expected immediate reward, exactly -- of the belief raised by
+        `land_decision_margin_m` (HeliPOMDPConfig), a conservative value of the real one. A land the
+        pilot may not fly is OnlinePlanner.best_action's business (it knows the manoeuvres' values)."""
         if not self.landing:
             raise ValueError("land_value: this is the navigation problem")
         states = np.array(states, dtype=np.float64)
         states[:, ALT] += self.config.land_decision_margin_m
         _, _, rew, _, _ = self.step_with_outcome(states, np.full(states.shape[0], self.land_index),
-                                                 np.random.default_rng(0))  # land draws no noise
+                                                 np.random.default_rng(0), pilot=False)  # land draws no noise
         w = np.full(states.shape[0], 1.0 / states.shape[0]) if weights is None else weights / np.sum(weights)
         return float(w @ rew)
 
