@@ -286,9 +286,8 @@ def test_the_pilot_may_not_fly_a_land_and_the_land_value_knows_it(world, guide):
 
 def test_a_pilot_who_may_deviate_gets_margins_on_the_landing_approach(world, guide):
     """The controller of the rollouts with pilot_deviation_prob > 0 (SteeringParams.packed): at rest
-    60 m over the touchdown point it lands where without a pilot it descends first (30 m over the zone
-    one descent flown by mistake would hit it: the floor is 30 + 10 + 5 = 45 m, the land 70 m); 80 m up
-    both descend (50 m stays above that floor). At 60 m/s straight at the point, 200 m (two hops) plus
+    over the touchdown point it does what the plain one does (descend 60 m up, land 40 m up). At 60 m/s
+    straight at the point, 200 m (two hops) plus
     the 600 m braking distance plus one step at speed (300 m) out, it brakes where without a pilot it
     holds its speed (descending toward the approach height) until 800 m: braking one step early."""
     from dataclasses import replace as dc_replace
@@ -310,8 +309,8 @@ def test_a_pilot_who_may_deviate_gets_margins_on_the_landing_approach(world, gui
         return (Action(int(plain.controller_actions(state[None, :])[0])),
                 Action(int(wary.controller_actions(state[None, :])[0])))
 
-    assert actions(make_state(tn, te, ground + 60.0, 0.3, 0.0, 80.0, 800.0)) == (Action.DESCEND, Action.LAND)
-    assert actions(make_state(tn, te, ground + 80.0, 0.3, 0.0, 80.0, 800.0)) == (Action.DESCEND, Action.DESCEND)
+    assert actions(make_state(tn, te, ground + 60.0, 0.3, 0.0, 80.0, 800.0)) == (Action.DESCEND, Action.DESCEND)
+    assert actions(make_state(tn, te, ground + 40.0, 0.3, 0.0, 80.0, 800.0)) == (Action.LAND, Action.LAND)
     assert brake_distance(60.0, 5.0, 20.0) == 600.0
     for along, expected in ((1100.0, (Action.DESCEND, Action.DECELERATE)),
                             (800.0, (Action.DECELERATE, Action.DECELERATE))):

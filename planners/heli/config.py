@@ -124,13 +124,13 @@ class SteeringParams:
     # collision sphere) from every zone on its heading, and at rest holds (decelerate: no speed noise)
     # rather than creep on the noise toward one within two creep steps.
     zone_keep_m: float = 50.0
-    # A pilot who may fly another manoeuvre than advised (HeliPOMDPConfig.pilot_deviation_prob > 0)
-    # makes these margins (packed(..., pilot_deviates=True)): over the zone the floor keeps one
-    # descent (30 m) plus the sphere plus this above the ground, the hover there and the land it
-    # ends with move up with it; the landing approach brakes one more step at its speed early and
-    # checks the terrain that far beyond its braking path (a decelerate flown as a hold or an
-    # accelerate: the deviations that overshot the touchdown point into the slope beyond it).
-    deviation_floor_margin_m: float = 5.0
+    # A pilot who may fly another manoeuvre than advised (HeliPOMDPConfig.pilot_deviation_prob > 0,
+    # packed(..., pilot_deviates=True)): the landing approach brakes one more step at its speed early
+    # and checks the terrain that far beyond its braking path (a decelerate flown as a hold or an
+    # accelerate: the deviations that overshot the touchdown point into the slope beyond it). The
+    # final floor stays: raised to one descent above the ground (45 m) it left the hover between
+    # the land's limit with the decision's margin and the height a descent may start from, and
+    # the aircraft hovered there for 30-80 steps (a campaign of 8 flights at 0.2, fa959cd).
 
     def packed(self, vehicle: VehicleParams, pilot_deviates: bool = False) -> np.ndarray:
         p = np.zeros(S_COUNT)
@@ -159,10 +159,5 @@ class SteeringParams:
         p[S_SLOW_HOPS] = self.slow_approach_hops
         p[S_ZONE_KEEP] = self.zone_keep_m
         if pilot_deviates:
-            descent = vehicle.climb_rate * vehicle.dt_s
-            p[S_FINAL_FLOOR] = max(self.final_floor_m, descent + vehicle.radius_m + self.deviation_floor_margin_m)
-            p[S_FINAL_CLEAR] = max(self.final_clearance_m, p[S_FINAL_FLOOR] + 10.0)
-            # A descent from at or above the floor plus one descent ends at or below this: it lands.
-            p[S_LAND_AGL] = max(self.land_agl_m, p[S_FINAL_FLOOR] + descent - 5.0)
             p[S_DEV_STEPS] = 1.0
         return p
