@@ -283,37 +283,3 @@ def test_the_pilot_may_not_fly_a_land_and_the_land_value_knows_it(world, guide):
     value = OnlinePlanner._refusable_land_value(stub, q, counts, 900.0)
     assert value == pytest.approx(0.7 * 10_000.0 + 0.3 * (100 + 200 + 300 - 50_000 + 500 + 900) / 6)
 
-
-def test_a_pilot_who_may_deviate_gets_margins_on_the_landing_approach(world, guide):
-    """The controller of the rollouts with pilot_deviation_prob > 0 (SteeringParams.packed): at rest
-    over the touchdown point it does what the plain one does (descend 60 m up, land 40 m up). At 60 m/s
-    straight at the point, 200 m (two hops) plus
-    the 600 m braking distance plus one step at speed (300 m) out, it brakes where without a pilot it
-    holds its speed (descending toward the approach height) until 800 m: braking one step early."""
-    from dataclasses import replace as dc_replace
-
-    from planners.heli.config import HeliPOMDPConfig
-    from planners.heli.steering import brake_distance
-
-    tn, te, _ = guide.leg.points[-1]
-    ground = float(world.terrain.surface(tn, te))
-    act = guide.mission_action(np.array([[tn, te, 300.0, 0, 0, 80, 800]]))
-
-    def problem(p):
-        return HeliPOMDP(world, guide.table(act), landing_zone_id=guide.leg.zone_id, local_centre=(tn, te),
-                         config=dc_replace(HeliPOMDPConfig(), pilot_deviation_prob=p))
-
-    plain, wary = problem(0.0), problem(0.2)
-
-    def actions(state):
-        return (Action(int(plain.controller_actions(state[None, :])[0])),
-                Action(int(wary.controller_actions(state[None, :])[0])))
-
-    assert actions(make_state(tn, te, ground + 60.0, 0.3, 0.0, 80.0, 800.0)) == (Action.DESCEND, Action.DESCEND)
-    assert actions(make_state(tn, te, ground + 40.0, 0.3, 0.0, 80.0, 800.0)) == (Action.LAND, Action.LAND)
-    assert brake_distance(60.0, 5.0, 20.0) == 600.0
-    for along, expected in ((1100.0, (Action.DESCEND, Action.DECELERATE)),
-                            (800.0, (Action.DECELERATE, Action.DECELERATE))):
-        n = tn - along                                     # from the south, heading north (yaw 0)
-        high = max(float(world.terrain.surface(n + x, te)) for x in np.arange(0.0, along + 400.0, 50.0))
-        assert actions(make_state(n, te, high + 120.0, 0.0, 60.0, 80.0, 800.0)) == expected, along

@@ -79,7 +79,7 @@ class HeliPOMDPConfig:
 (S_DT, S_VMAX, S_ACCEL, S_CLIMB, S_TURN, S_RADIUS, S_CRUISE_CLEAR, S_FINAL_CLEAR, S_FINAL_RADIUS,
  S_LOOKAHEAD, S_SAMPLE, S_HEADING_TOL, S_ALT_TOL, S_SPEED_TOL, S_LAND_AGL, S_LAND_SPEED, S_SAFETY_CLEAR,
  S_STOP_TURN, S_CRUISE_SPEED, S_FINAL_FLOOR, S_FINAL_FLOOR_RADIUS, S_CREEP, S_SLOW_HOPS, S_ZONE_KEEP,
- S_DEV_STEPS, S_COUNT) = range(26)
+ S_COUNT) = range(25)
 
 
 @dataclass(frozen=True)
@@ -124,15 +124,8 @@ class SteeringParams:
     # collision sphere) from every zone on its heading, and at rest holds (decelerate: no speed noise)
     # rather than creep on the noise toward one within two creep steps.
     zone_keep_m: float = 50.0
-    # A pilot who may fly another manoeuvre than advised (HeliPOMDPConfig.pilot_deviation_prob > 0,
-    # packed(..., pilot_deviates=True)): the landing approach brakes one more step at its speed early
-    # and checks the terrain that far beyond its braking path (a decelerate flown as a hold or an
-    # accelerate: the deviations that overshot the touchdown point into the slope beyond it). The
-    # final floor stays: raised to one descent above the ground (45 m) it left the hover between
-    # the land's limit with the decision's margin and the height a descent may start from, and
-    # the aircraft hovered there for 30-80 steps (a campaign of 8 flights at 0.2, fa959cd).
 
-    def packed(self, vehicle: VehicleParams, pilot_deviates: bool = False) -> np.ndarray:
+    def packed(self, vehicle: VehicleParams) -> np.ndarray:
         p = np.zeros(S_COUNT)
         p[S_DT] = vehicle.dt_s
         p[S_VMAX] = vehicle.v_max
@@ -158,6 +151,4 @@ class SteeringParams:
         p[S_CREEP] = self.creep_speed_mps
         p[S_SLOW_HOPS] = self.slow_approach_hops
         p[S_ZONE_KEEP] = self.zone_keep_m
-        if pilot_deviates:
-            p[S_DEV_STEPS] = 1.0
         return p

@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from planners.heli.config import (S_ACCEL, S_ALT_TOL, S_CLIMB, S_CREEP, S_CRUISE_CLEAR, S_CRUISE_SPEED, S_DEV_STEPS, S_DT,
+from planners.heli.config import (S_ACCEL, S_ALT_TOL, S_CLIMB, S_CREEP, S_CRUISE_CLEAR, S_CRUISE_SPEED, S_DT,
                                   S_FINAL_CLEAR, S_FINAL_FLOOR, S_FINAL_FLOOR_RADIUS, S_FINAL_RADIUS,
                                   S_HEADING_TOL, S_LAND_AGL, S_LAND_SPEED, S_RADIUS,
                                   S_LOOKAHEAD, S_SAFETY_CLEAR, S_SAMPLE, S_SLOW_HOPS, S_SPEED_TOL, S_STOP_TURN,
@@ -268,7 +268,7 @@ def steer_plan(n, e, h, yaw, v, tn, te, th, landing, can_land, capture,
             # `slow_approach_hops` hops short of the point (config.SteeringParams: the last heading
             # corrections are made close in).
             fast = v > 1.5 * dv
-            slack = P[S_SLOW_HOPS] * hop + P[S_DEV_STEPS] * dt * v if fast else 0.0
+            slack = P[S_SLOW_HOPS] * hop if fast else 0.0
             b_now = brake_distance(v, dt, dv)
             e_brake = abs(along - slack - b_now)
             e_hold = abs(along - slack - dt * v - b_now)
@@ -291,7 +291,6 @@ def steer_plan(n, e, h, yaw, v, tn, te, th, landing, can_land, capture,
             fly = 0.0  # turning on the spot
         worst, worst_wait, worst_flat, next_need = -np.inf, -np.inf, -np.inf, -np.inf
         if fly > 0.0:
-            fly += P[S_DEV_STEPS] * dt * v  # one step more at this speed: a deviation flown instead
             worst, worst_wait, worst_flat, next_need = envelope(n, e, h, yaw, step, fly + sample, sample,
                                                                 floor_clear, dh_step, z, zn0, ze0, zcell)
         if plan == DECELERATE:
