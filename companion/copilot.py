@@ -630,6 +630,7 @@ class Copilot:
         timing = self.last_timing
         # The executing step's episodes (its top-up included) and the decision's own (a fresh tree's plan).
         episodes = (timing.episodes if timing is not None else 0) + planner.decision_episodes
+        decision_ms = round(1e3 * planner.decision_s, 1)    # read before begin() starts the next step's count
         if timing is not None:
             planning_ms += 1e3 * timing.improve_s
             self.stats.update_ms.append(round(timing.update_ms, 3))
@@ -655,7 +656,7 @@ class Copilot:
         self.agent.begin(decision)
         self.executing = (obs.step, "land" if decision.action == Action.LAND else "tree", decision)
         self.stats.planning_ms.append(round(planning_ms, 1))
-        self.stats.decision_ms[obs.step] = round(1e3 * planner.decision_s, 1)
+        self.stats.decision_ms[obs.step] = decision_ms
         self.stats.episodes.append(int(episodes))
         self.last_good = advice
         return advice

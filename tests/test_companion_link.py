@@ -289,6 +289,10 @@ def test_commands_to_the_companion_are_acknowledged(tmp_path, w1):
     assert acks.get(512) == 0 and acks.get(400) == 3
     copies = [m for m in ap.received if m.get_type() == "SM2P_ADVICE" and m.step == first.step]
     assert len(copies) == 2 and copies[1].suggested_action == first.suggested_action
+    # The first step's fresh tree was planned at the decision: the summary's decision_ms (what sm2p bench
+    # companion discounts) holds it, within the advice's own planning time.
+    decided = session.copilot.summary()["decision_ms"][str(first.step)]
+    assert 0.0 < decided <= first.planning_ms + 0.1
 
 
 def _victim_zone_point(w1) -> tuple[float, float, float]:
