@@ -109,7 +109,10 @@ def _flood_figures(lat: dict, sent: dict, flood: dict, decision_ms: dict) -> tup
     worst = late[worst_step] if inside else float("nan")
     return {"flood_rate_achieved": flood.get("rate_achieved"), "flood_frames_sent": flood.get("frames_sent"),
             "flood_steps": len(inside), "flood_advice_latency_ms_max": round(max(inside.values()), 1) if inside else None,
-            "flood_advice_late_ms": round(worst - base, 1), "flood_worst_step": worst_step}, outside
+            "flood_advice_late_ms": round(worst - base, 1), "flood_worst_step": worst_step,
+            "flood_worst_step_latency_ms": round(lat[worst_step], 1) if inside else None,
+            "flood_worst_step_decision_ms": float(decision_ms.get(str(worst_step), 0.0)) if inside else None,
+            "lateness_ms_median": round(base, 1)}, outside
 
 
 def main_bench(args) -> int:

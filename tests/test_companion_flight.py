@@ -231,8 +231,12 @@ def test_bench_companion_prints_one_json_line():
     assert row["bench"] == "companion" and row["steps"] == 12 and row["advised_steps"] >= 11
     assert 0 < row["advice_latency_ms_median"] <= row["advice_latency_ms_p99"] <= row["advice_latency_ms_max"]
     assert row["flood_frames_sent"] >= 0.9 * 10_000 * 3 and 2 <= row["flood_steps"] <= 4
-    assert row["flood_advice_late_ms"] == pytest.approx(row["flood_advice_latency_ms_max"]
-                                                        - row["advice_latency_ms_median"], abs=0.11)
+    # The worst flood step's lateness: its latency less its decision planning, less the quiet steps' median
+    # lateness (the definition is checked by hand in test_fault_bench; here the line's parts agree).
+    assert row["flood_worst_step_latency_ms"] <= row["flood_advice_latency_ms_max"]
+    assert row["flood_advice_late_ms"] == pytest.approx(row["flood_worst_step_latency_ms"]
+                                                        - row["flood_worst_step_decision_ms"]
+                                                        - row["lateness_ms_median"], abs=0.21)
 
 
 def test_the_companion_with_the_mission_ssp_over_a_roadmap(tmp_path):
