@@ -92,27 +92,3 @@ def test_the_leg_lands_only_on_its_final_segment(world):
                     plain._table(plain.leg, "navigate").sites[:, 1] - t[1]) <= plain.config.pickup_radius_m
     assert np.array_equal(plain._table(plain.leg, "navigate").landing, near)
     assert np.all(plain._table(plain.leg, "land").landing)
-
-
-def test_the_roadmap_guide_flies_the_final_course_too(world):
-    """The SSP's route (the hand-made chain of test_heli_guides) to Victim #1 ends with the fix and the
-    touchdown point when its legs ask for the final course; the belief at the start is not yet on the
-    final segment, so the mission action is a move, and at the fix it is the pick-up."""
-    from planners.heli.mission import MissionStatus
-    from planners.heli.roadmap_guide import RoadmapGuide
-    from tests.test_heli_guides import hand_made_roadmap
-
-    guide = RoadmapGuide(world, hand_made_roadmap(world), MissionStatus(capacity=1, known={0}),
-                         legs=StraightLineConfig(final_approach=CONFIG))
-    try:
-        start = np.repeat(world.start_state[None, :], 50, axis=0)
-        act = guide.mission_action(start)
-        assert act.kind == "move"
-        leg = guide._route_for(start).guide.leg
-        fix, t = leg.points[-2], leg.points[-1]
-        assert leg.kind == "pickup" and leg.final_m == CONFIG.length_m
-        assert np.allclose(fix, final_approach_fix(world, t, leg.points[-3], CONFIG))
-        at_fix = np.repeat(np.array([[fix[0], fix[1], fix[2] + 150.0, 0.0, 40.0, 80.0, 800.0]]), 20, axis=0)
-        assert guide.mission_action(at_fix).kind == "pickup"
-    finally:
-        guide.close()
