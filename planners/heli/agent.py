@@ -19,7 +19,6 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from planners.heli.final_approach import FinalApproachConfig
 from planners.heli.kernels import OUTCOME_NAMES
 from planners.heli.online import OnlinePlanner, StepTiming
 from planners.heli.problem import HeliPOMDP, ZoneChange
@@ -60,13 +59,9 @@ class Decision:
     fresh: bool                   # a new tree was built for this step
 
 
-def make_guide(world, options, status, particles: np.ndarray, deviation_prob: float = 0.0):
+def make_guide(world, options, status, particles: np.ndarray):
     """The mission guide the options name: the roadmap + SSP one (the paper's; the roadmap from the
-    options, else the cached or built graph of `options.roadmap_seed`), or the straight-line baseline.
-    With a pilot who may deviate (`deviation_prob` > 0) a pick-up's final course overshoots onto open
-    ground (final_approach.py) unless the options' legs already say how."""
-    if deviation_prob > 0.0 and options.guide.final_approach is None:
-        options = replace(options, guide=replace(options.guide, final_approach=FinalApproachConfig()))
+    options, else the cached or built graph of `options.roadmap_seed`), or the straight-line baseline."""
     if options.guide_kind == "roadmap":
         from planners.heli.roadmap_guide import RoadmapGuide
 
@@ -95,7 +90,7 @@ class MissionAgent:
         self.belief = belief
         self.planner_rng = planner_rng
         self.rollout_ss = rollout_ss
-        self.guide = make_guide(world, options, status, belief.particles, belief.config.deviation_prob)
+        self.guide = make_guide(world, options, status, belief.particles)
         self.planner: OnlinePlanner | None = None
         self._planner_key = None
         self.mission_action = None

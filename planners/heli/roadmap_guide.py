@@ -30,8 +30,7 @@ import numpy as np
 from planners.heli.config import HeliPOMDPConfig, SteeringParams
 from planners.heli.corridor import pull_taut
 from planners.heli.guide import GuideTable, MissionAction
-from planners.heli.straight_line import (Leg, StraightLineConfig, StraightLineGuide, detour_leg, pickup_leg,
-                                        with_final_approach)
+from planners.heli.straight_line import (Leg, StraightLineConfig, StraightLineGuide, detour_leg, pickup_leg)
 from scenarios.helicopter import CEILING, FUEL
 
 
@@ -180,8 +179,7 @@ class RoadmapGuide:
         if objective.victim is not None:
             pick = pickup_leg(self.world, objective.victim, mean, self.steering)
             pts = self._corridor([mean, *self.positions[list(objective.to_objective)], pick.points[-1]], ceiling, zones)
-            legs.append(with_final_approach(self.world, Leg("pickup", pts, pick.victim, pick.zone_id, pick.capture_m),
-                                            self.legs))
+            legs.append(Leg("pickup", pts, pick.victim, pick.zone_id, pick.capture_m))
             after = [pick.points[-1], *self.positions[list(objective.after)], self.hospital_target]
             legs.append(Leg("deliver", self._corridor(after, ceiling, zones)))
         else:

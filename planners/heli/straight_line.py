@@ -22,7 +22,6 @@ from scipy.sparse.csgraph import dijkstra
 from shapely.geometry import LineString, Point
 
 from planners.heli.config import HeliPOMDPConfig, SteeringParams
-from planners.heli.final_approach import FinalApproachConfig, final_approach_fix
 from planners.heli.guide import GuideTable, MissionAction, belief_region
 from scenarios.errors import UserError
 
@@ -36,8 +35,6 @@ class StraightLineConfig:
     zone_ring_m: float = 400.0       # detours keep this far from a no-fly zone (graph nodes)
     zone_check_m: float = 200.0      # a detour segment must stay this far from a zone
     region_mode: str = "mass"        # belief region: "mass" (most particles) or "mean" (paper)
-    # A pick-up's final course toward open ground (final_approach.py); None: straight in, as inbound.
-    final_approach: FinalApproachConfig | None = None
 
 
 @dataclass
@@ -47,7 +44,6 @@ class Leg:
     victim: int | None = None
     zone_id: int = -1
     capture_m: float = 30.0
-    final_m: float = np.inf          # pickup: the landing sites are the last final_m of the leg at most
 
 
 @dataclass
@@ -84,7 +80,7 @@ class StraightLineGuide:
                 length = (np.hypot(*(leg.points[-1, :2] - start[:2])) + np.hypot(*(hospital[:2] - leg.points[-1, :2])))
                 if length < best_len:
                     best, best_len, best_leg = v, length, leg
-            legs.append(with_final_approach(world, best_leg, config))
+            legs.append(best_leg)
             legs.append(Leg("deliver", np.array([best_leg.points[-1], hospital])))
         else:
             legs.append(Leg("deliver", np.array([start, hospital])))
@@ -139,18 +135,6 @@ def pickup_leg(world, victim: int, start: np.ndarray, steering: SteeringParams) 
     return Leg("pickup", np.array([start, touchdown]), victim, int(zone.id), capture)
 
 
-def with_final_approach(world, leg: Leg, config: StraightLineConfig) -> Leg:
-    """The pick-up leg with its final course's fix inserted before the touchdown point when the
-    config asks for one and the inbound course overshoots toward rising ground (final_approach.py)."""
-    if leg.kind != "pickup" or config.final_approach is None or leg.points.shape[0] < 2:
-        return leg
-    fix = final_approach_fix(world, leg.points[-1], leg.points[-2], config.final_approach)
-    if fix is None:
-        return leg
-    points = np.vstack([leg.points[:-1], fix, leg.points[-1:]])
-    return Leg(leg.kind, points, leg.victim, leg.zone_id, leg.capture_m, config.final_approach.length_m)
-
-
 def _polyline_samples(points: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
     """Samples [S, 3] every `spacing` along the horizontal polyline (altitude interpolated), and
     their arc lengths [S]."""
@@ -190,11 +174,9 @@ def build_leg_table(world, leg: Leg, mode: str, config: StraightLineConfig, pomd
     rewards = pomdp.rewards
     if leg.kind == "pickup":
         ctg = ctg + pomdp.landing_steps
-        final = arc >= total - leg.final_m - 1e-6
         near = np.hypot(samples[:, 0] - objective[0], samples[:, 1] - objective[1]) <= config.pickup_radius_m
         if mode == "land":
             near[:] = True
-        near &= final  # with a final course, only its segment lands (the rest flies to its fix)
         landing = near
         targets[near] = objective
         final = rewards.land_success
@@ -225,7 +207,7 @@ def detour_leg(world, leg: Leg, config: StraightLineConfig) -> Leg:
     points = [leg.points[0]]
     for a, b in zip(leg.points[:-1], leg.points[1:]):
         points.extend(_route(a, b, blocked, zones, config)[1:])
-    return Leg(leg.kind, np.array(points), leg.victim, leg.zone_id, leg.capture_m, leg.final_m)
+    return Leg(leg.kind, np.array(points), leg.victim, leg.zone_id, leg.capture_m)
 
 
 def _route(a: np.ndarray, b: np.ndarray, blocked, zones, config: StraightLineConfig) -> list[np.ndarray]:
