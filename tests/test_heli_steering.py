@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 
 from planners.heli.kernels import OUT_LANDED, hit_codes
-from planners.heli.config import HeliPOMDPConfig
 from planners.heli.problem import HeliPOMDP, world_arrays
 from planners.heli.steering import surface_at
 from planners.heli.straight_line import StraightLineGuide
@@ -278,53 +277,3 @@ def test_flown_at_a_no_fly_zone_on_the_way_to_its_target_the_controller_stops_ou
         world.zones.set_active("test circle", True)
         nav.refresh_zones()
     assert min(circle.clearance(*x[:3]) for x in free) < 0.0
-
-
-def _deviating_landing_problem(world, prob):
-    guide = StraightLineGuide.plan(world, world.start_state, [0], room=1)
-    tn, te, _ = guide.leg.points[-1]
-    probe = np.array([[tn, te, 500.0, 0.0, 0.0, 80.0, 800.0]])
-    return HeliPOMDP(world, guide.table(guide.mission_action(probe)), landing_zone_id=guide.leg.zone_id,
-                     config=HeliPOMDPConfig(pilot_deviation_prob=prob)), tn, te
-
-
-def test_deviation_margin_at_rest_keeps_the_height_one_mistaken_hop_needs(world):
-    """At rest on the slope east of the victim's zone, facing up it and away from the touchdown point
-    (so the approach turns on the spot), 55 m above the ground (above the 50 m safety floor). A pilot
-    who accelerates by mistake flies one hop (100 m) up the slope next step: with a deviating model
-    pilot the controller climbs first unless the height is at least the highest ground within the hop
-    + 50 m - one climb (30 m), computed here by hand from the terrain; without one it turns."""
-    exact, tn, te = _deviating_landing_problem(world, 0.0)
-    margin, _, _ = _deviating_landing_problem(world, 0.1)
-    n, e, yaw = tn, te + 600.0, np.pi / 2.0
-    ground = float(world.terrain.surface(n, e))
-    hop_top = max(float(world.terrain.surface(n, e + x)) for x in (0.0, 50.0, 100.0))
-    hop_floor = hop_top + 50.0 - 30.0
-    assert hop_floor > ground + 55.0  # the slope: the hop's ground rises more than 25 m
-    low = make_state(n, e, ground + 55.0, yaw, 0.0, 80.0, 800.0)
-    assert int(exact.controller_actions(low[None, :])[0]) in (Action.TURN_LEFT, Action.TURN_RIGHT)
-    assert int(margin.controller_actions(low[None, :])[0]) == Action.CLIMB
-    high = make_state(n, e, hop_floor + 1.0, yaw, 0.0, 80.0, 800.0)
-    assert int(margin.controller_actions(high[None, :])[0]) in (Action.TURN_LEFT, Action.TURN_RIGHT)
-
-
-def test_deviation_margin_keeps_the_safety_floor_over_the_ground_an_overshoot_reaches(world):
-    """1.2 km south-west of the touchdown point, heading at it (bearing 60 degrees, up the slope that
-    rises beyond it) at 60 m/s (the approach holds its speed there). Without a deviating pilot the desired height is the highest ground up to 100 m past the
-    point + the 120 m clearance; with one, also the ground up to 100 m + one step and a hop
-    (5 s x (60 + 20) m/s = 400 m) past it + the 50 m safety floor. Between the two (by hand, the
-    terrain sampled every 100 m along the bearing) the exact controller descends, the other climbs."""
-    exact, tn, te = _deviating_landing_problem(world, 0.0)
-    margin, _, _ = _deviating_landing_problem(world, 0.1)
-    yaw, d = np.radians(60.0), 1200.0
-    c, sn = np.cos(yaw), np.sin(yaw)
-    n, e = tn - d * c, te - d * sn
-    along = np.arange(100.0, d + 100.0 + 400.0 + 1.0, 100.0)
-    ground = np.array([float(world.terrain.surface(n + x * c, e + x * sn)) for x in along])
-    near = max(float(ground[along <= d + 100.0].max()), float(world.terrain.surface(n, e))) + 120.0
-    far = float(ground[along > d + 100.0].max()) + 50.0
-    target_alt = float(exact.table.targets[exact.table.regions(np.array([[n, e, near]]))[0], 2])
-    assert target_alt < near and far > near + 30.0  # the overshoot's ground decides, by more than a climb
-    s = make_state(n, e, 0.5 * (near + far), yaw, 60.0, 80.0, 800.0)
-    assert int(exact.controller_actions(s[None, :])[0]) == Action.DESCEND
-    assert int(margin.controller_actions(s[None, :])[0]) == Action.CLIMB

@@ -79,7 +79,7 @@ class HeliPOMDPConfig:
 (S_DT, S_VMAX, S_ACCEL, S_CLIMB, S_TURN, S_RADIUS, S_CRUISE_CLEAR, S_FINAL_CLEAR, S_FINAL_RADIUS,
  S_LOOKAHEAD, S_SAMPLE, S_HEADING_TOL, S_ALT_TOL, S_SPEED_TOL, S_LAND_AGL, S_LAND_SPEED, S_SAFETY_CLEAR,
  S_STOP_TURN, S_CRUISE_SPEED, S_FINAL_FLOOR, S_FINAL_FLOOR_RADIUS, S_CREEP, S_SLOW_HOPS, S_ZONE_KEEP,
- S_PILOT_DEV, S_COUNT) = range(26)
+ S_COUNT) = range(25)
 
 
 @dataclass(frozen=True)
@@ -125,9 +125,7 @@ class SteeringParams:
     # rather than creep on the noise toward one within two creep steps.
     zone_keep_m: float = 50.0
 
-    def packed(self, vehicle: VehicleParams, pilot_deviation_prob: float = 0.0) -> np.ndarray:
-        """The kernels' parameter vector. `pilot_deviation_prob` > 0 (the model's pilot may fly another
-        manoeuvre) switches on the controller's deviation margins (steering.py)."""
+    def packed(self, vehicle: VehicleParams) -> np.ndarray:
         p = np.zeros(S_COUNT)
         p[S_DT] = vehicle.dt_s
         p[S_VMAX] = vehicle.v_max
@@ -153,5 +151,4 @@ class SteeringParams:
         p[S_CREEP] = self.creep_speed_mps
         p[S_SLOW_HOPS] = self.slow_approach_hops
         p[S_ZONE_KEEP] = self.zone_keep_m
-        p[S_PILOT_DEV] = pilot_deviation_prob
         return p

@@ -111,7 +111,7 @@ class HeliPOMDP:
         self._rates = self.model.vehicle.rates()
         self._ctrl_sigma = self.model.noise.control_sigmas()
         self._obs_sigma = self.model.noise.observation_sigmas()
-        self._P = self.steering.packed(self.model.vehicle, self.config.pilot_deviation_prob)
+        self._P = self.steering.packed(self.model.vehicle)
         self._L = locator_arrays(world, self.landing_zone_id if self.landing else None)
         self._rollout_rng = np.random.default_rng(rollout_seed)
         self.rollout_steps = 0       # model steps simulated inside heuristic_value (ABT does not see them)

@@ -27,8 +27,7 @@ from numba import njit
 from planners.heli.config import (S_ACCEL, S_ALT_TOL, S_CLIMB, S_CREEP, S_CRUISE_CLEAR, S_CRUISE_SPEED, S_DT,
                                   S_FINAL_CLEAR, S_FINAL_FLOOR, S_FINAL_FLOOR_RADIUS, S_FINAL_RADIUS,
                                   S_HEADING_TOL, S_LAND_AGL, S_LAND_SPEED, S_RADIUS,
-                                  S_LOOKAHEAD, S_PILOT_DEV, S_SAFETY_CLEAR, S_SAMPLE, S_SLOW_HOPS, S_SPEED_TOL,
-                                  S_STOP_TURN,
+                                  S_LOOKAHEAD, S_SAFETY_CLEAR, S_SAMPLE, S_SLOW_HOPS, S_SPEED_TOL, S_STOP_TURN,
                                   S_TURN,
                                   S_VMAX, S_ZONE_KEEP)
 from scenarios.jit import FASTMATH
@@ -94,19 +93,6 @@ def envelope(n, e, h, yaw, step, reach, sample, floor_clear, dh_step, z, zn0, ze
             break
         x = min(x + sample, reach)
     return worst, worst_wait, worst_flat, next_need
-
-
-@njit(cache=True, fastmath=FASTMATH, inline="always")
-def hop_need(n, e, yaw, hop, sample, z, zn0, ze0, zcell):
-    """The highest surface within one hop (`hop` metres) along `yaw`, sampled every `sample` / 2."""
-    ch = np.cos(yaw)
-    sh = np.sin(yaw)
-    top = surface_at(z, zn0, ze0, zcell, n, e)
-    x = 0.0
-    while x < hop:
-        x = min(x + 0.5 * sample, hop)
-        top = max(top, surface_at(z, zn0, ze0, zcell, n + x * ch, e + x * sh))
-    return top
 
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")
@@ -229,15 +215,6 @@ def steer_plan(n, e, h, yaw, v, tn, te, th, landing, can_land, capture,
     moving = v >= 0.5
     if agl < floor_clear:
         return CLIMB
-    # Deviation margins (a model pilot who may fly another manoeuvre): at rest, an accelerate flown
-    # by mistake moves the aircraft one hop along its heading next step, whatever is advised then;
-    # keep the height that hop needs, less the one climb the next step can still make.
-    deviating = P[S_PILOT_DEV] > 0.0
-    hop_floor = -np.inf
-    if deviating and slow:
-        hop_floor = hop_need(n, e, yaw, hop, sample, z, zn0, ze0, zcell) + floor_clear - dh_step
-        if h < hop_floor:
-            return CLIMB
 
     # Desired altitude: the highest surface on the way to the target plus the clearance.
     clear = P[S_CRUISE_CLEAR]
@@ -256,14 +233,6 @@ def steer_plan(n, e, h, yaw, v, tn, te, th, landing, can_land, capture,
         while x <= window:
             alt_des = max(alt_des, surface_at(z, zn0, ze0, zcell, n + x * cb, e + x * sb) + clear)
             x += sample
-        if landing and deviating and not slow:
-            # ... unless a braking step may not be flown: then the aircraft passes the point by what
-            # one more step and the hop after it fly (a hold or an accelerate instead of a brake).
-            # Keep the safety floor over that ground too, so an overshoot is a turn back, not a hit.
-            beyond = min(P[S_LOOKAHEAD], d + 100.0 + dt * (v + dv))
-            while x <= beyond:
-                alt_des = max(alt_des, surface_at(z, zn0, ze0, zcell, n + x * cb, e + x * sb) + floor_clear)
-                x += sample
     alt_err = h - alt_des
     alt_tol = P[S_ALT_TOL]
     step = dt * v if moving else hop
@@ -283,7 +252,7 @@ def steer_plan(n, e, h, yaw, v, tn, te, th, landing, can_land, capture,
             # At rest over the zone (flat by construction) the final floor holds wherever the
             # aircraft stopped: with the safety floor it would hover forever just above 55 m AGL.
             floor_here = P[S_FINAL_FLOOR] if over_here else floor_clear
-            if alt_err > alt_tol and agl - dh_step >= floor_here and h - dh_step >= hop_floor:
+            if alt_err > alt_tol and agl - dh_step >= floor_here:
                 return DESCEND
             if alt_err < -alt_tol:
                 return CLIMB
