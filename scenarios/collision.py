@@ -79,6 +79,17 @@ class CollisionWorld:
         return out
 
     # -- exact, one state ----------------------------------------------------------------------
+    @property
+    def exact_ready(self) -> bool:
+        """Are the exact check's fcl models built?"""
+        return self._terrain_fcl is not None and self._obstacle_fcl is not None
+
+    def prepare_exact(self) -> None:
+        """Build the exact check's fcl models now: the terrain's BVH takes seconds (about 3 s for the
+        embedded mesh), which would otherwise fall into the first step of a run."""
+        self._fcl_terrain()
+        self._fcl_obstacles()
+
     def _fcl_terrain(self) -> fcl.CollisionObject:
         if self._terrain_fcl is None:
             mesh = self.terrain.mesh()

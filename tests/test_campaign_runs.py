@@ -43,6 +43,15 @@ def compiled():
     return flights.prepare("1", 0, SETTINGS, warm=True)
 
 
+def test_a_model_campaigns_worker_builds_the_truths_exact_check_before_its_first_run(compiled):
+    """The terrain's fcl BVH (seconds) is built by the preparation, not in a run's first step; a world
+    just loaded has none yet."""
+    from scenarios.world import load_world
+
+    assert not load_world("1").collision.exact_ready
+    assert flights.worker_world("1", SETTINGS.terrain).collision.exact_ready
+
+
 def test_same_key_same_run_bit_for_bit_another_seed_another(compiled, tmp_path):
     a = flights.fly(_spec(3, tmp_path))
     b = flights.fly(_spec(4, tmp_path))

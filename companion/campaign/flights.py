@@ -101,6 +101,8 @@ def prepare(scenario: str, graph: int, settings: Settings, warm: bool = False, a
             options = replace(options, belief=BeliefConfig(num_particles=settings.particles,
                                                            deviation_prob=settings.deviation_model))
         warm_s = warm_up(worker_world(scenario, settings.terrain), options)
+        if settings.via == "model":   # the truth's exact check runs in this process: its BVH too
+            worker_world(scenario, settings.terrain).collision.prepare_exact()
     return {"scenario": scenario, "graph": graph, "roadmap": guide.get("roadmap_label"),
             "roadmap_s": built_s, "warm_s": round(warm_s, 2), "seconds": round(time.perf_counter() - t0, 2),
             "worker": _worker_name(), "finished_at": time.time()}
