@@ -44,6 +44,7 @@ from companion.telemetry import Observation, StepObserver
 from planners.belief import SIRBelief
 from planners.heli.agent import MissionAgent, MissionStatus
 from planners.heli.approach import ApproachClock
+from planners.heli.guide import reflects_victims
 from planners.heli.mission import MissionOptions
 from planners.heli.online import PlannerThreadError, WorkerHung
 from scenarios.helicopter import ALT, CEILING, EAST, FUEL, NORTH, SPEED, Action, make_state
@@ -728,8 +729,10 @@ class Copilot:
 
     def _record_mission(self, obs: Observation, mission_action) -> None:
         """What every run reports: the victim the mission policy heads for after the last victim list
-        came in, and the landing approach's length (from the reported positions)."""
-        if self._choice_pending and mission_action.victim is not None:
+        came in (read from a policy that knows that list: the mission planner replans beside the loop),
+        and the landing approach's length (from the reported positions)."""
+        if self._choice_pending and mission_action.victim is not None and \
+                reflects_victims(self.agent.guide, mission_action):
             self.victim_chosen = self.world.victims[mission_action.victim].name
             self._choice_pending = False
         self.approach.observe(obs.step, obs.vector, mission_action)

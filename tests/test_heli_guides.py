@@ -167,3 +167,54 @@ def test_cost_to_go_counts_the_turn_back_toward_the_route(world):
     s_blind = table.steps_to_go(away, cruise, v.climb_rate, v.dt_s)[0]   # no turn rate: the old estimate
     assert s_toward == pytest.approx(s_blind)
     assert s_away - s_toward == pytest.approx(8.0, abs=1e-6)
+
+
+def test_the_victim_choice_is_read_from_a_policy_that_knows_the_announced_victim():
+    """Scenario 3 on a hand-made chain start -> Victim #2 -> Victim #3 -> hospital, the mission planner in
+    its own thread. Victim #3 is announced while the replan is held: the next mission action is still
+    the old policy's (Victim #2, version 1) and does not reflect the announcement; once the replan is
+    published the action reads version 2 and does. (Campaign records named the old policy's victim
+    as the choice: on the real mesh "Victim #2" for runs that picked up Victim #3.)"""
+    import threading
+
+    from planners.heli.guide import reflects_victims
+
+    w3 = load_world("3")
+    s, h = w3.start_state[:3], w3.hospital
+    v2, v3 = w3.victims
+    pts = np.array([
+        [s[0], s[1], s[2]],
+        [v2.north, v2.east, w3.terrain.surface(v2.north, v2.east) + 150.0],
+        [v3.north, v3.east, w3.terrain.surface(v3.north, v3.east) + 150.0],
+        [h.north, h.east, h.elevation + 150.0],
+    ])
+    roadmap = Roadmap(pts, np.array([[0, 1], [1, 2], [2, 3], [0, 2], [1, 3]]), np.zeros(4, dtype=np.int8),
+                      ("start", "hospital", v2.name, v3.name), np.array([0, 3, 1, 2]),
+                      DenseGraph(np.zeros((0, 3)), np.zeros((0, 2), dtype=np.int64)), RoadmapConfig(), {})
+    guide = RoadmapGuide(w3, roadmap, MissionStatus(capacity=1, known={0}), synchronous=False)
+    entered, release = threading.Event(), threading.Event()
+    planner = guide.worker.planner
+    real_add = planner.add_victim
+
+    def held_add(*args, **kwargs):
+        entered.set()
+        assert release.wait(60.0)
+        return real_add(*args, **kwargs)
+
+    planner.add_victim = held_add
+    try:
+        here = np.repeat(w3.start_state[None, :], 20, axis=0)
+        before = guide.mission_action(here)
+        assert before.victim == 0 and reflects_victims(guide, before)
+        guide.status.known.add(1)
+        guide.on_victim(1, here)
+        assert entered.wait(60.0) and guide.victims_version == 2
+        held = guide.mission_action(here)
+        assert held.detail["policy_version"] == 1 and not reflects_victims(guide, held)
+        release.set()
+        guide.worker.wait(2, 60.0)
+        after = guide.mission_action(here)
+        assert after.detail["policy_version"] == 2 and reflects_victims(guide, after)
+    finally:
+        release.set()
+        guide.close()

@@ -194,6 +194,15 @@ class MissionGuide(Protocol):
     def on_ceiling(self, ceiling_m: float, particles: np.ndarray) -> None: ...
 
 
+def reflects_victims(guide, action: MissionAction) -> bool:
+    """Was `action` read from a mission policy that knows every victim announced so far? A guide whose
+    mission planner replans beside the loop (the roadmap guide's worker) answers an announcement with
+    a later policy version; until the step reads it, its actions are the old policy's. Guides that
+    replan at once (straight lines) have no versions: always."""
+    needed = getattr(guide, "victims_version", 0)
+    return action.detail.get("policy_version", needed) >= needed
+
+
 def belief_region(table_sites: np.ndarray, metric_3d: bool, particles: np.ndarray, mode: str = "mass") -> int:
     """Region of a belief: of its mean state ("mean", the paper) or the one holding most particles ("mass")."""
     if mode == "mean":

@@ -31,6 +31,7 @@ import numpy as np
 from planners.abt import Budget
 from planners.belief import BeliefConfig, SIRBelief
 from planners.heli.config import HeliPOMDPConfig, SteeringParams
+from planners.heli.guide import reflects_victims
 from planners.heli.agent import MissionAgent, MissionStatus
 from planners.heli.approach import ApproachClock
 from planners.heli.online import OnlineConfig
@@ -251,6 +252,7 @@ class MissionRun:
         agent = self.agent
         approach = ApproachClock(self.world)
         last_announcement = max([v.announced_step for v in self.world.victims], default=0)
+        chosen = False
         try:
             for t in range(self.max_steps):
                 zones, changed = self._events(t) if t > 0 else ([], False)
@@ -259,8 +261,10 @@ class MissionRun:
                 if planner is not None:      # planned at decision time (a fresh or re-planned tree)
                     episodes += planner.decision_episodes
                     planning_s += planner.decision_s
-                if t == last_announcement:
-                    self.victim_chosen = mission_action.victim
+                if t >= last_announcement and not chosen and reflects_victims(self.guide, mission_action):
+                    # the first step whose policy knows the last announced victim (a threaded replan
+                    # reaches the step after the announcement at the earliest)
+                    self.victim_chosen, chosen = mission_action.victim, True
                 approach.observe(t, self.truth, mission_action)
                 if o.trace:
                     q, counts = planner.abt.action_values()

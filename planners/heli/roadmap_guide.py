@@ -92,6 +92,7 @@ class RoadmapGuide:
         self.worker = MissionWorker(planner, self.mission_state(world.start_state[None, :]), budget_s=budget_s,
                                     synchronous=synchronous)
         self.snapshot = self.worker.wait(1)
+        self.victims_version = 1   # the first policy version that knows every victim announced so far
 
     # ----- the mission state of a belief -------------------------------------------------------
     def region(self, particles: np.ndarray) -> int:
@@ -298,7 +299,7 @@ class RoadmapGuide:
         from planners.roadmap.mission import mission_victim
 
         v = mission_victim(self.roadmap, self.world, self.world.victims[victim])
-        self.worker.add_victim(v, self.mission_state(particles))
+        self.victims_version = self.worker.add_victim(v, self.mission_state(particles))
 
     def on_pickup(self, victim: int, particles: np.ndarray) -> None:
         self._route = None   # the status changed: the next step reads the route on from here
