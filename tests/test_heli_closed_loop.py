@@ -170,3 +170,35 @@ def test_perfect_information_needs_the_controller_baseline(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "companion.cli", "plan", "--scenario", "1", "--perfect-information",
                           "--out", str(tmp_path / "x.jsonl")], capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "--perfect-information" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_a_pick_up_in_progress_sticks_until_a_new_mission_policy_says_otherwise(world1):
+    """The agent keeps a pick-up it is flying when the guide's next action is a move read from the same
+    policy version (the approach left the victim's region), and takes the move when it comes from a
+    newer version (a mission planner in its own thread answers an announcement a step later: the old
+    pick-up's zone then no longer matched the guide's table, and the run raised)."""
+    from dataclasses import replace
+
+    run = MissionRun(world1, MissionOptions(**FAST, guide_kind="straight"), seed=0, run=0)
+    agent, real = run.agent, run.agent.guide
+    tn, te, _ = real.guide.leg.points[-1]
+    near = np.repeat(np.array([[tn - 300.0, te, 300.0, 0.0, 20.0, 80.0, 800.0]]), 50, axis=0)
+    pick = replace(real.mission_action(near), detail={"policy_version": 1})
+    move = replace(real.mission_action(run.belief.particles), detail={"policy_version": 1})
+    assert pick.kind == "pickup" and move.kind == "move"
+
+    class Scripted:
+        def __init__(self, actions):
+            self.actions = list(actions)
+
+        def mission_action(self, particles):
+            return self.actions.pop(0)
+
+        def __getattr__(self, name):
+            return getattr(real, name)
+
+    agent.guide = Scripted([pick, move, replace(move, detail={"policy_version": 2})])
+    assert agent.decide().mission_action is pick
+    assert agent.decide().mission_action is pick             # same policy: the pick-up sticks
+    assert agent.decide().mission_action.detail["policy_version"] == 2   # a newer one: the move
+    agent.close()

@@ -211,10 +211,16 @@ def test_the_victim_choice_is_read_from_a_policy_that_knows_the_announced_victim
         assert entered.wait(60.0) and guide.victims_version == 2
         held = guide.mission_action(here)
         assert held.detail["policy_version"] == 1 and not reflects_victims(guide, held)
+        held_table = guide.table(held)
         release.set()
         guide.worker.wait(2, 60.0)
         after = guide.mission_action(here)
         assert after.detail["policy_version"] == 2 and reflects_victims(guide, after)
+        # Each action's table is its own route's: the held action (a pick-up in progress sticks to its
+        # action) still gets version 1's route after version 2 replaced the current route.
+        assert after.detail["route_serial"] > held.detail["route_serial"]
+        assert guide.table(held) is held_table and guide.table(after) is not held_table
+        assert guide.table(after) is guide.table(guide.mission_action(here))
     finally:
         release.set()
         guide.close()

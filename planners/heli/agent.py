@@ -134,10 +134,14 @@ class MissionAgent:
         o = self.options
         advice = self.guide.mission_action(self.belief.particles)
         previous = self.mission_action
-        # A pick-up in progress sticks until the landing (or an event): the touch-down point may
-        # lie outside the victim's region, and leaving the region must not abort the approach.
+        # A pick-up in progress sticks until the landing (or an event, or the policy that answers
+        # one: a mission planner in its own thread publishes it a step or more later): the
+        # touch-down point may lie outside the victim's region, and leaving the region must not
+        # abort the approach.
+        same_policy = advice.detail.get("policy_version") == (previous.detail.get("policy_version")
+                                                             if previous is not None else None)
         if (previous is not None and previous.kind == "pickup" and advice.kind != "pickup"
-                and not changed and previous.victim not in self.status.attempted):
+                and not changed and same_policy and previous.victim not in self.status.attempted):
             advice = previous
         self.mission_action = advice
         planner, fresh = self._planner_for(advice)

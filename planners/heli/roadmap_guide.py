@@ -52,6 +52,9 @@ class Route:
     status_key: tuple
 
 
+ROUTES_KEPT = 4   # routes a mission action may still name (a pick-up in progress names an older one)
+
+
 class RoadmapGuide:
     def __init__(self, world, roadmap, status, *, pomdp: HeliPOMDPConfig | None = None,
                  steering: SteeringParams | None = None, region_mode: str = "mass", solver: str = "sweep",
@@ -85,6 +88,10 @@ class RoadmapGuide:
         self.removed_edges: list[tuple[int, int]] = []
         self.unflyable_reports: list[tuple[int, int]] = []
         self._route: Route | None = None
+        # The last few routes by serial: a mission action names the route it was read from, and its
+        # table comes from that route even when a newer policy has replaced the current one since.
+        self._routes: dict[int, Route] = {}
+        self._route_serial = 0
         self.route_reads: dict[str, int] = {}   # why the route was read from the policy, counted
         # The mission planner beside the decision loop (SPEC 9): events go to it, it publishes
         # versioned policies; a step keeps the snapshot it started with. synchronous=True replans in
@@ -207,6 +214,10 @@ class RoadmapGuide:
         if reason is not None:
             self.route_reads[reason] = self.route_reads.get(reason, 0) + 1
             self._route = self._build_route(particles, objective)
+            self._route_serial += 1
+            self._routes[self._route_serial] = self._route
+            for old in [k for k in self._routes if k <= self._route_serial - ROUTES_KEPT]:
+                del self._routes[old]
         return self._route
 
     def _stale_reason(self, r: Route | None, objective: RouteObjective, particles: np.ndarray) -> str | None:
@@ -239,14 +250,16 @@ class RoadmapGuide:
         detail = {"ssp_region": state.vertex, "fuel_kg": state.fuel_kg, "ceiling_m": state.ceiling_m,
                   "expected_cost_s": float(self.snapshot.policy.value[sid]), "policy_version": self.policy_version,
                   "route": list(route.objective.to_objective), "route_end": route.objective.end,
-                  "victim_chosen": route.objective.victim}
+                  "victim_chosen": route.objective.victim, "route_serial": self._route_serial}
         nxt = [v for v in route.objective.to_objective if v != state.vertex]
         if nxt:
             detail["target_vertex"] = int(nxt[0])
         return replace(action, region=state.vertex if action.kind != "pickup" else action.region, detail=detail)
 
     def table(self, action: MissionAction) -> GuideTable:
-        return self._route.guide.table(action)
+        """The table of the route `action` was read from (the current one for an action of no route)."""
+        route = self._routes.get(action.detail.get("route_serial", -1), self._route)
+        return route.guide.table(action)
 
     def target_for(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return self._route_for(states).guide.target_for(states)
