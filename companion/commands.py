@@ -136,7 +136,6 @@ def _short(summary: dict) -> dict:
 def run_fly(args) -> int:
     from companion.fault_injection import from_env
     from companion.session import CompanionSession, SessionOptions
-    from scenarios.map_picture import write_map
     from scenarios.world import load_world
 
     _check_common(args)
@@ -149,6 +148,8 @@ def run_fly(args) -> int:
     seed = args.seed if args.seed is not None else world.scenario.seed
     name = args.run_name or f"fly-{world.scenario.name}-seed{seed}-{time.strftime('%Y%m%d-%H%M%S')}"
     if not args.no_map:
+        from scenarios.map_picture import write_map   # matplotlib: half a second of imports
+
         write_map(world, out_dir / f"{name}_map.png", dpi=110)
     realtime = args.realtime is not None
     if realtime and not args.episodes:
@@ -161,8 +162,9 @@ def run_fly(args) -> int:
     options = SessionOptions(endpoints=("udpin:127.0.0.1:0",), copilot=copilot,
                              out_dir=out_dir, name=f"{name}-companion",
                              signing_key=load_key(key_text) if key_text else None)
+    # The link heartbeats BOOT from here; the SITL starts now and its lockstep waits while it hears BOOT,
+    # so its start (imports, world, landing zones) runs beside the planner's warm-up below.
     session = CompanionSession(world, options, warm=True)
-    session.prepare()      # the kernels compiled before the SITL starts: its lockstep would wait for them
     port = session.link.bound_port
     budget = args.budget if not args.episodes else 1.0
     timing = (["--speedup", f"{args.realtime:g}"] if realtime else
@@ -188,6 +190,7 @@ def run_fly(args) -> int:
         env[SIGNING_ENV] = key_text
     proc = subprocess.Popen(cmd, start_new_session=True, env=env)
     try:
+        session.prepare()
         summary = session.run(until=lambda: proc.poll() is not None)
     finally:
         if proc.poll() is None:
@@ -221,10 +224,10 @@ def run_fly(args) -> int:
 
 def _fly_report(tlog: Path, out_dir: Path, args, world) -> str | None:
     """The flight pictures and RUN-report.html from the SITL's tlog (no pictures with --no-map)."""
+    if args.no_report or not tlog.is_file():
+        return None
     from companion.report import make_report
 
-    if not tlog.is_file():
-        return None
     report = make_report(tlog, out_dir, scenario=args.scenario, terrain=args.terrain, world=world,
                          pictures=not args.no_map)
     return str(report.files["html"])
@@ -296,6 +299,9 @@ def register(subparsers, bench) -> None:
     p.add_argument("--no-map", action="store_true",
                    help="no pictures: neither the map nor the flight and timeline figures (the report page keeps "
                         "its tables)")
+    p.add_argument("--no-report", action="store_true",
+                   help="no report page either (campaigns: the tlogs, the outcome and the summary are kept, and "
+                        "`sm2p report TLOG` makes the page later)")
     p.add_argument("--quiet", action="store_true", help="no SITL progress lines on stderr")
     _add_planning_args(p)
     p.set_defaults(func=run_fly)

@@ -158,6 +158,7 @@ class Copilot:
         self._advice_said = None
         self._mission_said = None
         self._hook_said = False
+        self._summary_written = -math.inf      # time.monotonic() of the last summary written
 
     # ----- the loop -----------------------------------------------------------------------------
     def run(self, should_stop=lambda: False) -> None:
@@ -172,7 +173,7 @@ class Copilot:
     def close(self) -> None:
         if self.agent is not None:
             self.agent.close()
-        self.write_summary()
+        self.write_summary(force=True)
 
     def _drain(self, timeout: float) -> None:
         """Everything the link thread has queued (one instant's packets arrive together)."""
@@ -318,7 +319,7 @@ class Copilot:
             self.stats.warnings.append(traceback.format_exc(limit=4))
             advice = self._fallback(obs)
         self._publish(advice)
-        self.write_summary()
+        self.write_summary(force=self.link.health.fault is not None)
 
     def _recover_belief(self, exc: PlannerThreadError, obs: Observation) -> None:
         """A worker thread failed while the step executed: after the belief thread the particles may be
@@ -883,10 +884,19 @@ class Copilot:
                 "policy_versions": int(getattr(guide, "policy_version", 0)), "victim_chosen": self.victim_chosen,
                 "approach_steps": self.approach.steps}
 
-    def write_summary(self) -> None:
+    # A lockstep flight steps every few ms and the summary grows with the steps (decision_ms): written
+    # after every step it cost 3 ms a step. At most once a second then, always at the end and after a
+    # fault; a real-time flight (a step every 5 s) still writes it every step.
+    SUMMARY_EVERY_S = 1.0
+
+    def write_summary(self, force: bool = False) -> None:
         path = self.config.summary_path
         if path is None:
             return
+        now = time.monotonic()
+        if not force and now - self._summary_written < self.SUMMARY_EVERY_S:
+            return
+        self._summary_written = now
         tmp = Path(str(path) + ".tmp")
         tmp.write_text(json.dumps(self.summary(), indent=1) + "\n")
         tmp.replace(path)

@@ -168,7 +168,7 @@ class CompanionSession:
                 signal.signal(sig, handler)
             self.link.stop()
             if self.copilot is not None:
-                self.copilot.write_summary()
+                self.copilot.write_summary(force=True)
         if self.copilot is None:
             return {"advice_sent": 0, "link": self.link.statistics()}
         return self.copilot.summary()

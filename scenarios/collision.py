@@ -19,6 +19,7 @@ from scenarios.jit import FASTMATH
 from scenarios.no_fly import ZoneSet
 from scenarios.obstacles import ObstacleSet
 from scenarios.terrain import Terrain
+from scenarios.terrain_bvh import TiledTerrainBVH
 
 
 class Hit(IntEnum):
@@ -58,7 +59,8 @@ class CollisionWorld:
     obstacles: ObstacleSet
     zones: ZoneSet
     radius_m: float = 10.0
-    _terrain_fcl: fcl.CollisionObject | None = field(default=None, repr=False)
+    _terrain_tiles: TiledTerrainBVH | None = field(default=None, repr=False)
+    _terrain_fcl: fcl.CollisionObject | None = field(default=None, repr=False)   # whole mesh: far distances only
     _obstacle_fcl: list | None = field(default=None, repr=False)
 
     # -- batches -------------------------------------------------------------------------------
@@ -81,22 +83,37 @@ class CollisionWorld:
     # -- exact, one state ----------------------------------------------------------------------
     @property
     def exact_ready(self) -> bool:
-        """Are the exact check's fcl models built?"""
-        return self._terrain_fcl is not None and self._obstacle_fcl is not None
+        """Are the exact check's fcl models set up (terrain tiles are then built as flights reach them)?"""
+        return self._terrain_tiles is not None and self._obstacle_fcl is not None
+
+    # The tiles keep triangles this far beyond their square: a sphere up to this radius centred in a
+    # tile sees exactly the triangles it would see in the whole mesh.
+    TILE_MARGIN_M = 50.0
 
     def prepare_exact(self) -> None:
-        """Build the exact check's fcl models now: the terrain's BVH takes seconds (about 3 s for the
-        embedded mesh), which would otherwise fall into the first step of a run."""
-        self._fcl_terrain()
+        """Set up the exact check's fcl models now (the terrain's per-face tile ranges, the obstacles);
+        each terrain tile's BVH is built by the first query that falls in it, a few ms."""
+        self._fcl_tiles()
         self._fcl_obstacles()
 
+    def _mesh_neh(self) -> tuple[np.ndarray, np.ndarray]:
+        vertices, faces = self.terrain.mesh_arrays()
+        v = np.column_stack([vertices[:, 1], vertices[:, 0], np.maximum(vertices[:, 2], 0.0)])
+        return v.astype(np.float64), np.asarray(faces, dtype=np.int32)
+
+    def _fcl_tiles(self) -> TiledTerrainBVH:
+        if self._terrain_tiles is None:
+            v, f = self._mesh_neh()
+            self._terrain_tiles = TiledTerrainBVH(v, f, margin_m=max(self.TILE_MARGIN_M, self.radius_m))
+        return self._terrain_tiles
+
     def _fcl_terrain(self) -> fcl.CollisionObject:
+        """One BVH over the whole mesh (about 2 s to build): only for a distance beyond a tile's margin."""
         if self._terrain_fcl is None:
-            mesh = self.terrain.mesh()
-            v = np.column_stack([mesh.vertices[:, 1], mesh.vertices[:, 0], np.maximum(mesh.vertices[:, 2], 0.0)])
+            v, f = self._mesh_neh()
             model = fcl.BVHModel()
-            model.beginModel(len(v), len(mesh.faces))
-            model.addSubModel(v.astype(np.float64), np.asarray(mesh.faces, dtype=np.int32))
+            model.beginModel(len(v), len(f))
+            model.addSubModel(v, f)
             model.endModel()
             self._terrain_fcl = fcl.CollisionObject(model, fcl.Transform())
         return self._terrain_fcl
@@ -113,11 +130,10 @@ class CollisionWorld:
         """What one state touches, exactly: (Hit, name of the obstacle or zone, or 'terrain'/'sea')."""
         n, e, h = float(state[0]), float(state[1]), float(state[2])
         ball = self.sphere((n, e, h))
-        req, res = fcl.CollisionRequest(), fcl.CollisionResult()
         # The mesh is a surface, not a solid: a sphere wholly below it touches nothing in fcl's eyes
         # but has crashed all the same.
         below = h <= float(self.terrain.surface(n, e))
-        if below or h < self.radius_m or fcl.collide(ball, self._fcl_terrain(), req, res):
+        if below or h < self.radius_m or self._fcl_tiles().collide(ball, (n, e, h), self.radius_m):
             return Hit.TERRAIN, ("sea" if self.terrain.elevation(n, e) <= 0 else "terrain")
         for name, obj in self._fcl_obstacles():
             if fcl.collide(ball, obj, fcl.CollisionRequest(), fcl.CollisionResult()):
@@ -138,5 +154,7 @@ class CollisionWorld:
 
     def terrain_distance_exact(self, point) -> float:
         ball = self.sphere(point)
-        res = fcl.DistanceResult()
-        return fcl.distance(ball, self._fcl_terrain(), fcl.DistanceRequest(), res) + self.radius_m
+        d = self._fcl_tiles().distance(ball, point, self.radius_m)
+        if d is None:
+            d = fcl.distance(ball, self._fcl_terrain(), fcl.DistanceRequest(), fcl.DistanceResult())
+        return d + self.radius_m

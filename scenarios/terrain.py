@@ -11,12 +11,15 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
 from numba import njit
 
 from scenarios.jit import FASTMATH
+
+if TYPE_CHECKING:   # trimesh (and the scipy.spatial it imports) costs half a second: only where a mesh is built
+    import trimesh
 
 
 @dataclass(frozen=True)
@@ -104,8 +107,9 @@ def rasterise_tin(tri_n, tri_e, tri_z, n0, e0, cell, rows, cols, fill):
     return z
 
 
-def grid_mesh(raster: Raster, max_vertices: int = 400_000) -> trimesh.Trimesh:
-    """Triangulate a raster (two triangles per cell), decimating by an integer stride if it is huge."""
+def grid_mesh_arrays(raster: Raster, max_vertices: int = 400_000) -> tuple[np.ndarray, np.ndarray]:
+    """Triangulate a raster (two triangles per cell), decimating by an integer stride if it is huge:
+    (vertices [V, 3] as east, north, up; faces [F, 3])."""
     rows, cols = raster.z.shape
     stride = 1
     while (rows // stride) * (cols // stride) > max_vertices:
@@ -120,7 +124,7 @@ def grid_mesh(raster: Raster, max_vertices: int = 400_000) -> trimesh.Trimesh:
     a, b = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel()
     d, e = idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
     faces = np.concatenate([np.column_stack([a, b, e]), np.column_stack([a, e, d])])
-    return trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
+    return vertices, faces
 
 
 @dataclass
@@ -129,7 +133,8 @@ class Terrain:
 
     raster: Raster
     source: str
-    _mesh: trimesh.Trimesh | None = field(default=None, repr=False)
+    _mesh: "trimesh.Trimesh | None" = field(default=None, repr=False)
+    _arrays: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
     _hash: str | None = field(default=None, repr=False)
 
     @property
@@ -162,18 +167,30 @@ class Terrain:
         east = np.asarray(east)
         return (north >= n_min) & (north <= n_max) & (east >= e_min) & (east <= e_max)
 
-    def mesh(self) -> trimesh.Trimesh:
+    def mesh(self) -> "trimesh.Trimesh":
         if self._mesh is None:
-            self._mesh = grid_mesh(self.raster)
+            import trimesh
+
+            v, f = self.mesh_arrays()
+            self._mesh = trimesh.Trimesh(vertices=v, faces=f, process=False)
         return self._mesh
+
+    def mesh_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """The mesh's (vertices, faces) without building a trimesh (the SITL's exact check, the hash)."""
+        if self._arrays is None:
+            if self._mesh is not None:
+                self._arrays = (np.asarray(self._mesh.vertices), np.asarray(self._mesh.faces))
+            else:
+                self._arrays = grid_mesh_arrays(self.raster)
+        return self._arrays
 
     def content_hash(self) -> str:
         """Hash of what the terrain *is* (the mesh and the raster), for caches and roadmap files."""
         if self._hash is None:
             h = hashlib.sha256()
-            m = self.mesh()
-            h.update(np.ascontiguousarray(m.vertices, dtype=np.float64).tobytes())
-            h.update(np.ascontiguousarray(m.faces, dtype=np.int64).tobytes())
+            vertices, faces = self.mesh_arrays()
+            h.update(np.ascontiguousarray(vertices, dtype=np.float64).tobytes())
+            h.update(np.ascontiguousarray(faces, dtype=np.int64).tobytes())
             h.update(np.ascontiguousarray(self.raster.z).tobytes())
             h.update(repr((self.raster.n0, self.raster.e0, self.raster.cell)).encode())
             self._hash = h.hexdigest()[:16]

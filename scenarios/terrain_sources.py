@@ -10,7 +10,6 @@ import re
 from pathlib import Path
 
 import numpy as np
-import trimesh
 
 from scenarios.errors import UserError
 from scenarios.geodesy import LocalFrame, MapBounds
@@ -82,8 +81,8 @@ def load_obj_terrain(path: Path, frame: LocalFrame, bounds: MapBounds, cell: flo
     rows = int(np.ceil((n_max - n0) / cell)) + 1
     cols = int(np.ceil((e_max - e0) / cell)) + 1
     zr = rasterise_tin(north[faces], east[faces], z[faces], n0, e0, cell, rows, cols, 0.0).astype(np.float32)
-    mesh = trimesh.Trimesh(vertices=np.column_stack([east, north, z]), faces=faces, process=False)
-    return Terrain(Raster(float(n0), float(e0), cell, zr), source=str(path), _mesh=mesh)
+    arrays = (np.column_stack([east, north, z]).astype(np.float64), np.asarray(faces, dtype=np.int64))
+    return Terrain(Raster(float(n0), float(e0), cell, zr), source=str(path), _arrays=arrays)
 
 
 _HGT_NAME = re.compile(r"^([NS])(\d{2})([EW])(\d{3})\.hgt$", re.IGNORECASE)

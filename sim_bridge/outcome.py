@@ -2,7 +2,8 @@
 
 While the run goes on the file is rewritten every few seconds with outcome "running", so even a killed
 process leaves its progress; at the end (also after SIGINT/SIGTERM, as "interrupted") it holds the
-final result. Exit codes of `sm2p sitl` are here too.
+final result, with the flown track (north, east metres of the truth at each step's start, the points
+of the tlog's SIM_STATE). Exit codes of `sm2p sitl` are here too.
 """
 from __future__ import annotations
 
@@ -69,6 +70,7 @@ def outcome_record(sitl, *, running: bool = False, tlog: str | None = None, extr
         "patients_on_board": ac.patients,
         "goal_conditions_met": ac.goal_conditions_met,
         "final_state": ac.state_dict(),
+        "track": sitl.track,
         "events": ac.events,
         "pilot": dict(sitl.pilot.stats),
         "advice": {"messages": sitl.advice_messages, "rejected": sitl.advice_rejected,

@@ -8,6 +8,9 @@ of that step -- and, at a step where the scenario schedules a no-fly-zone event,
 fence upload -- then runs the rest of the step at once; simulated time does not advance while waiting
 (every wall second meanwhile the HEARTBEAT and the step's GLOBAL_POSITION_INT and ATTITUDE are
 repeated, so that links stay up and a client that joined late still sees the step's observation).
+A component of our system that heartbeats MAV_STATE_BOOT (a companion still loading its world or
+compiling its planner) holds the lockstep: the timeout counts from its last BOOT heartbeat, so a
+companion may start its preparation and the SITL side by side.
 
 Per step, in order: the schedule (ceiling, declared zones, announcements), the observation o_k, the
 telemetry due at the step's start, the wait (pacing or lockstep), the rest of the step's telemetry,
@@ -74,10 +77,12 @@ class Sitl:
         self.advice_messages = 0
         self.advice_rejected = 0
         self.lockstep_timeouts = 0
+        self.peer_boot_at = -math.inf       # time.monotonic() of the last BOOT heartbeat of a peer
         self.fence_commit_steps: set[int] = set()
         self.stop_reason: str | None = None
         self.snap: Snapshot | None = None
         self.last_report = None
+        self.track: list[list[float]] = []  # [north, east] of the truth at each step's start (as SIM_STATE)
         self.receiver = PlanReceiver(self.mav, self.router.send, mission_types=(FENCE,), timing=config.timing,
                                      validate=validate_plan, on_commit=self._on_fence, log=self._receiver_log)
         self.event_steps = {ev.step for ev in self.world.scenario.events
@@ -154,8 +159,15 @@ class Sitl:
             mission_type = int(getattr(msg, "mission_type", 0) or 0)
             if msg.target_component == self.router.component or mission_type == FENCE:
                 self.receiver.handle(msg)
+        elif kind == "HEARTBEAT":
+            self._on_heartbeat(msg)
         elif kind == "TIMESYNC" and msg.tc1 == 0:
             self.router.send(self.mav.timesync_encode(self.now_sim_us() * 1000, msg.ts1))
+
+    def _on_heartbeat(self, msg) -> None:
+        ours = msg.get_srcSystem() == self.router.system and msg.get_srcComponent() != self.router.component
+        if ours and msg.system_status == self.mod.MAV_STATE_BOOT:
+            self.peer_boot_at = time.monotonic()
 
     def _on_advice(self, msg) -> None:
         if msg.get_srcSystem() != self.router.system:
@@ -237,6 +249,7 @@ class Sitl:
         t0 = k * self.dt_us
         t1 = t0 + self.dt_us
         self.snap = snapshot(self.ac, self.encoder.home_alt_m)
+        self.track.append([round(float(self.ac.state[0]), 1), round(float(self.ac.state[1]), 1)])
         self._emit_due(t0, inclusive=True)
         self._send_truth()
         self.pump(0.0)
@@ -302,6 +315,7 @@ class Sitl:
             if advised and (not need_fence or k in self.fence_commit_steps):
                 return False
             now = time.monotonic()
+            deadline = max(deadline, self.peer_boot_at + self.cfg.lockstep_timeout_s)
             if now >= deadline:
                 self.lockstep_timeouts += 1
                 return True

@@ -1,7 +1,7 @@
 """`sm2p campaign --via mavlink`: each run is `sm2p fly` (the SITL and the companion as processes over
 loopback UDP), two at once on a local cluster, each on the port the kernel gave its companion; the
 flights' tlogs stay for `sm2p replay`, whose command the failure analysis gives; the tracks come from
-the SITL's tlog and start where the scenario starts."""
+the SITL's outcome file, agree with its tlog and start where the scenario starts."""
 from __future__ import annotations
 
 import json
@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from companion.campaign import flights
 from companion.cli import main
 
 
@@ -35,9 +36,13 @@ def test_mavlink_campaign_flies_runs_as_sm2p_fly_on_ports_that_never_collide(tmp
         d = out / "flights" / r["key"]
         assert (d / f"{r['key']}.tlog").stat().st_size > 0 and (d / f"{r['key']}-companion.tlog").stat().st_size > 0
         assert json.loads((d / f"{r['key']}.json").read_text())["steps"] == r["steps"]
-        # the track: one point a step from the SITL's tlog, starting at the scenario's start (eq. 3 noise: 10 m)
+        # the track: one point a step, the SITL's truth (its outcome file), starting at the scenario's start;
+        # the same points as the tlog's SIM_STATE (read independently, lat/lon back to metres)
         assert abs(len(r["track"]) - r["steps"]) <= 1
-        assert math.hypot(r["track"][0][0] - start_n, r["track"][0][1] - start_e) < 60
+        assert math.hypot(r["track"][0][0] - start_n, r["track"][0][1] - start_e) < 1.0
+        from_tlog = flights.tlog_track(d / f"{r['key']}.tlog", "1")
+        assert len(from_tlog) == len(r["track"])
+        assert max(math.hypot(p[0] - q[0], p[1] - q[1]) for p, q in zip(from_tlog, r["track"])) < 1.0
         argv = shlex.split(r["replay"])
         assert argv[:2] == ["sm2p", "replay"] and Path(argv[2]) == d / f"{r['key']}-companion.tlog"
         assert argv[argv.index("--seed") + 1] == str(r["run_seed"])

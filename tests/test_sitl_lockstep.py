@@ -136,3 +136,35 @@ def test_a_late_joiner_gets_the_waiting_steps_observation_again(tmp_path):
             c.close()
     assert positions[0][0] == 0 and reports[0].step == 0 and reports[0].flags == ADVICE_PRESENT
     assert waited < 4.0 and run.sitl.lockstep_timeouts == 0
+
+
+def test_a_companion_heartbeating_boot_holds_the_lockstep(tmp_path):
+    """A peer of system 1 that says MAV_STATE_BOOT (a companion compiling its planner) keeps step 0
+    waiting past the lockstep timeout; once it says ACTIVE and advises, the step runs with that advice,
+    and without BOOT the same wait times out."""
+    held = Client.listening()
+    with running_sitl(tmp_path / "a", endpoints=(held.url,), lockstep=True, lockstep_timeout_s=0.6,
+                      mission_control="none") as (run, _):
+        try:
+            end = time.monotonic() + 2.0                 # over three timeouts of booting
+            while time.monotonic() < end:
+                held.mav.heartbeat_send(18, 8, 0, 0, 1)   # MAV_STATE_BOOT
+                held.recv(0.2)
+            assert run.sitl.lockstep_timeouts == 0 and run.sitl.ac.step == 0
+            reports, _ = fly(held, 2)
+        finally:
+            held.close()
+    assert [r.flags for r in reports[:2]] == [ADVICE_PRESENT, ADVICE_PRESENT]
+    assert run.sitl.lockstep_timeouts == 0
+
+    silent = Client.listening()
+    with running_sitl(tmp_path / "b", endpoints=(silent.url,), lockstep=True, lockstep_timeout_s=0.6,
+                      mission_control="none") as (run, _):
+        try:
+            end = time.monotonic() + 2.0
+            while time.monotonic() < end:
+                silent.mav.heartbeat_send(18, 8, 0, 0, 4)  # MAV_STATE_ACTIVE, but no advice
+                silent.recv(0.2)
+        finally:
+            silent.close()
+        assert run.sitl.lockstep_timeouts >= 2

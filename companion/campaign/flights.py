@@ -27,6 +27,8 @@ import time
 from pathlib import Path
 from types import SimpleNamespace
 
+import numpy as np
+
 from companion.campaign.config import RunSpec, Settings
 
 MODEL_CAUSES = {"goal": "goal", "terrain": "terrain", "obstacle": "obstacle", "no_fly_zone": "no_fly_zone",
@@ -101,8 +103,12 @@ def prepare(scenario: str, graph: int, settings: Settings, warm: bool = False, a
             options = replace(options, belief=BeliefConfig(num_particles=settings.particles,
                                                            deviation_prob=settings.deviation_model))
         warm_s = warm_up(worker_world(scenario, settings.terrain), options)
-        if settings.via == "model":   # the truth's exact check runs in this process: its BVH too
-            worker_world(scenario, settings.terrain).collision.prepare_exact()
+        if settings.via == "model":   # the truth's checks run in this process: set them up before the runs
+            world = worker_world(scenario, settings.terrain)
+            world.collision.prepare_exact()
+            world.collision.check_exact(world.start_state)
+            if world.victims:             # the landing zones' locator (and the mesh it is built on)
+                world.landing_zones.over_landing_zone(np.zeros(1), np.zeros(1))
     return {"scenario": scenario, "graph": graph, "roadmap": guide.get("roadmap_label"),
             "roadmap_s": built_s, "warm_s": round(warm_s, 2), "seconds": round(time.perf_counter() - t0, 2),
             "worker": _worker_name(), "finished_at": time.time()}
@@ -215,7 +221,8 @@ def _die_with_parent() -> None:
 def fly_command(spec: RunSpec) -> list[str]:
     s = spec.settings
     cmd = [sys.executable, "-m", "companion.cli", "fly", "--scenario", spec.scenario, "--seed", str(spec.run_seed),
-           *spec.budget.flags(), "--out-dir", str(flight_dir(spec)), "--run-name", spec.key, "--no-map", "--quiet",
+           *spec.budget.flags(), "--out-dir", str(flight_dir(spec)), "--run-name", spec.key, "--no-map", "--no-report",
+           "--quiet",
            "--particles", str(s.particles), "--guide", s.guide, "--region", spec.region]
     if s.guide == "roadmap":
         cmd += ["--roadmap-seed", str(spec.graph), "--mission-solver", s.mission_solver]
@@ -255,7 +262,7 @@ def fly_mavlink(spec: RunSpec) -> dict:
     bonus = float(line.get("landing_bonus_discounted") or 0.0)
     disc = float(line.get("discounted_reward") or 0.0)
     planning_s = (companion.get("mean_planning_ms") or 0.0) / 1000.0 * (companion.get("advice_sent") or 0)
-    track = tlog_track(d / f"{spec.key}.tlog", spec.scenario)
+    track = sitl_track(line.get("outcome_file")) or tlog_track(d / f"{spec.key}.tlog", spec.scenario)
     success = line["outcome"] == "success"
     return {**_base(spec), "outcome": line["outcome"], "success": success, "cause": line.get("cause"),
             "detail": line.get("detail"), "steps": steps, "discounted_reward": disc,
@@ -274,6 +281,15 @@ def _port(stderr_path: Path) -> int | None:
 
     m = re.search(r"companion on udp 127\.0\.0\.1:(\d+)", stderr_path.read_text(encoding="utf-8", errors="replace"))
     return int(m.group(1)) if m else None
+
+
+def sitl_track(outcome_file: str | None) -> list[list[float]]:
+    """The flown track the SITL wrote into its outcome file (one point a step); [] when it has none."""
+    try:
+        track = json.loads(Path(outcome_file).read_text(encoding="utf-8")).get("track") if outcome_file else None
+    except (OSError, ValueError):
+        return []
+    return [[float(n), float(e)] for n, e in track] if isinstance(track, list) else []
 
 
 def tlog_track(path: Path, scenario: str) -> list[list[float]]:

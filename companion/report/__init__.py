@@ -89,7 +89,6 @@ def resolve_scenario(log: FlightLog, outcome: dict | None, given: str | None) ->
 
 def make_report(tlog: str | Path, out_dir: str | Path | None = None, scenario: str | None = None,
                 terrain: str | None = None, world=None, dpi: float = 100.0, pictures: bool = True) -> Report:
-    from companion.report.figures import map_figure, timeline_figure
     from companion.report.page import write_page
     from scenarios.world import load_world
 
@@ -120,6 +119,8 @@ def make_report(tlog: str | Path, out_dir: str | Path | None = None, scenario: s
         report.missing.insert(0, "no scenario could be told from the log (and no --scenario): no map, no terrain "
                                  "below, no pictures")
     elif pictures:
+        from companion.report.figures import map_figure, timeline_figure   # matplotlib: only for pictures
+
         if world is None:
             world = load_world(name, terrain=terrain)
         for key, build in (("flight", map_figure), ("timeline", timeline_figure)):

@@ -15,7 +15,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Polygon
 
-from companion.report.flightlog import ACTION_NAMES, FlightLog, action_name
+from companion.report.flightlog import ACTION_NAMES, FlightLog, action_name, outcome_line
 
 ACTION_COLOURS = ("#2ca02c", "#d62728", "#1f77b4", "#8c564b", "#9467bd", "#e377c2", "#7f7f7f", "#ff7f0e")
 NO_ADVICE_COLOUR = "#000000"
@@ -26,20 +26,6 @@ EVENT_COLOURS = {"zones": "#d62728", "victims": "#9467bd", "ceiling": "#17becf",
 def _local(world, lat, lon) -> tuple[np.ndarray, np.ndarray]:
     n, e = world.frame.to_local(np.asarray(lat, dtype=float), np.asarray(lon, dtype=float))
     return np.atleast_1d(np.asarray(n, dtype=float)), np.atleast_1d(np.asarray(e, dtype=float))
-
-
-def outcome_line(log: FlightLog, outcome: dict | None) -> str:
-    o = outcome or log.outcome
-    if not o:
-        return "Outcome: unknown (the log has no outcome)"
-    text = f"Outcome: {str(o.get('outcome', '?')).upper()}"
-    if o.get("cause"):
-        text += f" - {o['cause']}"
-    if o.get("steps") is not None or o.get("step") is not None:
-        text += f" at step {o.get('steps', o.get('step'))}"
-    if o.get("detail"):
-        text += f" ({o['detail']})"
-    return text
 
 
 def _position_at(world, log: FlightLog, step: int) -> tuple[float, float] | None:

@@ -368,3 +368,17 @@ def _advice_record(m) -> AdviceRecord:
                         float(m.effective_sample_size), int(m.particles), int(m.episodes), float(m.planning_ms),
                         int(m.flags), int(getattr(m, "policy_version", 0) or 0),
                         float(getattr(m, "fuel_need", math.nan)))
+
+
+def outcome_line(log: FlightLog, outcome: dict | None) -> str:
+    o = outcome or log.outcome
+    if not o:
+        return "Outcome: unknown (the log has no outcome)"
+    text = f"Outcome: {str(o.get('outcome', '?')).upper()}"
+    if o.get("cause"):
+        text += f" - {o['cause']}"
+    if o.get("steps") is not None or o.get("step") is not None:
+        text += f" at step {o.get('steps', o.get('step'))}"
+    if o.get("detail"):
+        text += f" ({o['detail']})"
+    return text

@@ -10,8 +10,7 @@ import os
 import tempfile
 from pathlib import Path
 
-from companion.report.figures import outcome_line
-from companion.report.flightlog import SEVERITY_NAMES, action_name
+from companion.report.flightlog import SEVERITY_NAMES, action_name, outcome_line
 
 MISSION_WORDS = {0: "none", 1: "move", 2: "pick-up", 3: "give-up"}
 STYLE = """
