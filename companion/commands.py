@@ -136,6 +136,7 @@ def _short(summary: dict) -> dict:
 def run_fly(args) -> int:
     from companion.fault_injection import from_env
     from companion.session import CompanionSession, SessionOptions
+    from scenarios.jit import kernels_warm
     from scenarios.world import load_world
 
     _check_common(args)
@@ -163,8 +164,11 @@ def run_fly(args) -> int:
                              out_dir=out_dir, name=f"{name}-companion",
                              signing_key=load_key(key_text) if key_text else None)
     # The link heartbeats BOOT from here; the SITL starts now and its lockstep waits while it hears BOOT,
-    # so its start (imports, world, landing zones) runs beside the planner's warm-up below.
-    session = CompanionSession(world, options, warm=True)
+    # so its start (imports, world, landing zones) runs beside the planner's warm-up. On a cold numba cache
+    # the kernels compile in a child process, so that this process keeps answering the SITL's mission
+    # uploads and heartbeating while they compile (in-process, numba's compiler held the link thread
+    # for seconds on busy cores); on a warm one they are only loaded, here.
+    session = CompanionSession(world, options, warm=True if kernels_warm() else "isolated")
     port = session.link.bound_port
     budget = args.budget if not args.episodes else 1.0
     timing = (["--speedup", f"{args.realtime:g}"] if realtime else
@@ -190,8 +194,7 @@ def run_fly(args) -> int:
         env[SIGNING_ENV] = key_text
     proc = subprocess.Popen(cmd, start_new_session=True, env=env)
     try:
-        session.prepare()
-        summary = session.run(until=lambda: proc.poll() is not None)
+        summary = session.run(until=lambda: proc.poll() is not None)   # warms up first, signals handled
     finally:
         if proc.poll() is None:
             proc.send_signal(signal.SIGINT if session.stop_reason == "SIGINT" else signal.SIGTERM)

@@ -45,6 +45,7 @@ def warm_up(world, planning, isolated: bool = False) -> float:
 
     from planners.belief import BeliefConfig
     from planners.heli.mission import MissionRun, reset_zones
+    from scenarios.jit import mark_kernels_warm
 
     t0 = time.perf_counter()
     if isolated:
@@ -58,6 +59,7 @@ def warm_up(world, planning, isolated: bool = False) -> float:
     if run.agent.planner is not None:
         run.agent.planner.problem.controller_actions(run.belief.mean()[None, :])
     reset_zones(world)
+    mark_kernels_warm()
     return time.perf_counter() - t0
 
 

@@ -102,7 +102,7 @@ class CollisionWorld:
         return v.astype(np.float64), np.asarray(faces, dtype=np.int32)
 
     def _fcl_tiles(self) -> TiledTerrainBVH:
-        if self._terrain_tiles is None:
+        if self._terrain_tiles is None or self._terrain_tiles.margin_m < self.radius_m:   # radius_m may grow
             v, f = self._mesh_neh()
             self._terrain_tiles = TiledTerrainBVH(v, f, margin_m=max(self.TILE_MARGIN_M, self.radius_m))
         return self._terrain_tiles

@@ -95,3 +95,24 @@ def configure() -> str:
 
 
 CACHE_DIR = configure()
+
+
+def _warm_marker() -> Path:
+    # Per checkout: numba's index also checks each source file's time stamp, so a second checkout of the
+    # same sources shares the directory but recompiles.
+    return Path(CACHE_DIR) / f".sm2p-warm-{hashlib.sha256(str(ROOT).encode()).hexdigest()[:12]}"
+
+
+def mark_kernels_warm() -> None:
+    """A warm-up of the planner finished in this cache directory (its kernels are compiled and saved)."""
+    try:
+        _warm_marker().parent.mkdir(parents=True, exist_ok=True)
+        _warm_marker().touch()
+    except OSError:
+        pass      # a read-only cache: the next start compiles in a child again, which is only slower
+
+
+def kernels_warm() -> bool:
+    """Has a warm-up of this checkout's kernels finished in the cache directory in use? (A hint for how
+    to warm up, never for correctness: numba itself decides what it can load.)"""
+    return _warm_marker().is_file()

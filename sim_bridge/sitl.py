@@ -9,8 +9,9 @@ fence upload -- then runs the rest of the step at once; simulated time does not 
 (every wall second meanwhile the HEARTBEAT and the step's GLOBAL_POSITION_INT and ATTITUDE are
 repeated, so that links stay up and a client that joined late still sees the step's observation).
 A component of our system that heartbeats MAV_STATE_BOOT (a companion still loading its world or
-compiling its planner) holds the lockstep: the timeout counts from its last BOOT heartbeat, so a
-companion may start its preparation and the SITL side by side.
+compiling its planner) holds the lockstep: the timeout counts from its last BOOT heartbeat (for at most
+`boot_hold_max_s`, as long as the companion's own warm-up may take), so a companion may start its
+preparation and the SITL side by side.
 
 Per step, in order: the schedule (ceiling, declared zones, announcements), the observation o_k, the
 telemetry due at the step's start, the wait (pacing or lockstep), the rest of the step's telemetry,
@@ -49,6 +50,7 @@ class SitlConfig:
     lockstep: bool = False
     lockstep_timeout_s: float = 5.0
     wait_for_events: bool = True          # lockstep: also wait for mission control's fence at event steps
+    boot_hold_max_s: float = 1800.0       # lockstep: a peer heartbeating BOOT holds a step this long at most
     keepalive_s: float = 1.0
     rates_us: dict = field(default_factory=dict)   # msg id -> interval (simulated us), -1 disables
     slice_s: float = 0.1                  # longest single wait, so a stop request is seen quickly
@@ -315,7 +317,8 @@ class Sitl:
             if advised and (not need_fence or k in self.fence_commit_steps):
                 return False
             now = time.monotonic()
-            deadline = max(deadline, self.peer_boot_at + self.cfg.lockstep_timeout_s)
+            held = min(self.peer_boot_at + self.cfg.lockstep_timeout_s, start + self.cfg.boot_hold_max_s)
+            deadline = max(deadline, held)
             if now >= deadline:
                 self.lockstep_timeouts += 1
                 return True

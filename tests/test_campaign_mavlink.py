@@ -36,6 +36,7 @@ def test_mavlink_campaign_flies_runs_as_sm2p_fly_on_ports_that_never_collide(tmp
         d = out / "flights" / r["key"]
         assert (d / f"{r['key']}.tlog").stat().st_size > 0 and (d / f"{r['key']}-companion.tlog").stat().st_size > 0
         assert json.loads((d / f"{r['key']}.json").read_text())["steps"] == r["steps"]
+        assert not list(d.glob("*-report.html"))          # campaign flights skip the page (--no-report)
         # the track: one point a step, the SITL's truth (its outcome file), starting at the scenario's start;
         # the same points as the tlog's SIM_STATE (read independently, lat/lon back to metres)
         assert abs(len(r["track"]) - r["steps"]) <= 1

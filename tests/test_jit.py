@@ -148,3 +148,13 @@ def test_kernels_computing_with_infinities_match_plain_numpy(world1):
         g = Q[K.Q_GAMMA] ** steps
         ref = Q[K.Q_STEP] * (1.0 - g) / (1.0 - Q[K.Q_GAMMA]) + g * Q[K.Q_FINAL_REWARD]
         assert K.value_to_go(n, e, h, yaw, Q, G) == pytest.approx(ref, rel=1e-9)
+
+
+def test_a_finished_warm_up_is_marked_per_checkout(tmp_path, monkeypatch):
+    """`sm2p fly` compiles in a child process unless a warm-up of this checkout finished in the cache in use."""
+    monkeypatch.setattr(jit, "CACHE_DIR", str(tmp_path / "cache"))
+    assert not jit.kernels_warm()
+    jit.mark_kernels_warm()
+    assert jit.kernels_warm()
+    monkeypatch.setattr(jit, "ROOT", tmp_path / "another-clone")   # same sources elsewhere: numba recompiles
+    assert not jit.kernels_warm()

@@ -3,6 +3,7 @@ reacts a step late, as configured) and says so in SM2P_PILOT_REPORT; without adv
 and the pilot keeps its last action. The same seed and advice give the same telemetry."""
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import pytest
@@ -151,6 +152,8 @@ def test_a_companion_heartbeating_boot_holds_the_lockstep(tmp_path):
                 held.mav.heartbeat_send(18, 8, 0, 0, 1)   # MAV_STATE_BOOT
                 held.recv(0.2)
             assert run.sitl.lockstep_timeouts == 0 and run.sitl.ac.step == 0
+            held.mav.heartbeat_send(18, 8, 0, 0, 4)       # ACTIVE, and step 0's advice at once
+            held.advise(0, int(PLAN[0]))
             reports, _ = fly(held, 2)
         finally:
             held.close()
@@ -168,3 +171,19 @@ def test_a_companion_heartbeating_boot_holds_the_lockstep(tmp_path):
         finally:
             silent.close()
         assert run.sitl.lockstep_timeouts >= 2
+
+
+def test_a_companion_that_never_leaves_boot_holds_a_step_only_so_long(tmp_path):
+    c = Client.listening()
+    with running_sitl(tmp_path, endpoints=(c.url,), lockstep=True, lockstep_timeout_s=0.5,
+                      mission_control="none") as (run, _):
+        run.sitl.cfg = dataclasses.replace(run.sitl.cfg, boot_hold_max_s=1.2)   # the wait re-reads it (default 1,800 s)
+        try:
+            end = time.monotonic() + 3.0
+            while time.monotonic() < end:
+                c.mav.heartbeat_send(18, 8, 0, 0, 1)      # BOOT all along
+                c.recv(0.1)
+        finally:
+            c.close()
+        # step 0 held 1.2 s, then each later step its capped wait again: 2 or 3 timeouts in 3 s, not 0
+        assert 2 <= run.sitl.lockstep_timeouts <= 3

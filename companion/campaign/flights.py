@@ -287,9 +287,9 @@ def sitl_track(outcome_file: str | None) -> list[list[float]]:
     """The flown track the SITL wrote into its outcome file (one point a step); [] when it has none."""
     try:
         track = json.loads(Path(outcome_file).read_text(encoding="utf-8")).get("track") if outcome_file else None
-    except (OSError, ValueError):
+        return [[float(n), float(e)] for n, e in track] if isinstance(track, list) else []
+    except (OSError, ValueError, TypeError):   # unreadable, or not a list of pairs: the tlog then
         return []
-    return [[float(n), float(e)] for n, e in track] if isinstance(track, list) else []
 
 
 def tlog_track(path: Path, scenario: str) -> list[list[float]]:
