@@ -1,5 +1,6 @@
 """`sm2p campaign --via mavlink`: each run is `sm2p fly` (the SITL and the companion as processes over
-loopback UDP), two at once on a local cluster, each on the port the kernel gave its companion; the
+loopback UDP), on a local cluster, each on the port the kernel gave its companion (two flown at the same
+time, from two threads, keep to their own ports); the
 flights' tlogs stay for `sm2p replay`, whose command the failure analysis gives; the tracks come from
 the SITL's outcome file, agree with its tlog and start where the scenario starts."""
 from __future__ import annotations
@@ -12,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from companion.campaign import flights
+from companion.campaign.config import Budget, RunSpec, Settings, run_key
 from companion.cli import main
 
 
@@ -26,8 +28,8 @@ def test_mavlink_campaign_flies_runs_as_sm2p_fly_on_ports_that_never_collide(tmp
     recs = [json.loads(x) for x in (out / "runs.jsonl").read_text().splitlines()]
     assert sorted(r["key"] for r in recs) == ["s1-g0-r0-30ep-mass", "s1-g0-r1-30ep-mass"]
     a, b = recs
-    # Flown at the same time, on two companion ports the kernel handed out.
-    assert a["started_at"] < b["finished_at"] and b["started_at"] < a["finished_at"]
+    # Two companion ports the kernel handed out. (Whether Dask runs them at the same time depends on how
+    # long the second worker takes to load: the overlap is the next test's.)
     assert isinstance(a["port"], int) and isinstance(b["port"], int) and a["port"] != b["port"]
     start_n, start_e = float(world1.start_state[0]), float(world1.start_state[1])
     for r in recs:
@@ -53,3 +55,22 @@ def test_mavlink_campaign_flies_runs_as_sm2p_fly_on_ports_that_never_collide(tmp
             assert r["replay"] in failures
     assert (out / "tracks_s1.png").read_bytes()[:4] == b"\x89PNG"
     assert "| 1 | 2 |" in captured.out
+
+
+@pytest.mark.slow
+def test_two_mavlink_flights_at_the_same_time_keep_to_their_own_ports(tmp_path):
+    from concurrent.futures import ThreadPoolExecutor
+
+    settings = Settings(via="mavlink", guide="straight", particles=300, max_steps=6)
+    budget = Budget("ep", 30.0)
+    specs = [RunSpec(run_key("1", 0, seed, budget, "mass"), "1", 0, seed, budget, "mass", settings, str(tmp_path))
+             for seed in (0, 1)]
+    with ThreadPoolExecutor(2) as pool:
+        a, b = pool.map(flights.fly, specs)
+    assert a["started_at"] < b["finished_at"] and b["started_at"] < a["finished_at"]      # they overlapped
+    assert isinstance(a["port"], int) and isinstance(b["port"], int) and a["port"] != b["port"]
+    for r, seed in ((a, 0), (b, 1)):
+        assert r["run_seed"] == seed and 1 <= r["steps"] <= 6
+        # each SITL's tlog holds its own flight only: as many SIM_STATE steps as that run flew
+        d = tmp_path / "flights" / r["key"]
+        assert len(flights.tlog_track(d / f"{r['key']}.tlog", "1")) == len(r["track"])
