@@ -136,6 +136,7 @@ def _short(summary: dict) -> dict:
 def run_fly(args) -> int:
     from companion.fault_injection import from_env
     from companion.session import CompanionSession, SessionOptions
+    from companion.sitl_child import SitlChild
     from scenarios.jit import kernels_warm
     from scenarios.world import load_world
 
@@ -160,39 +161,47 @@ def run_fly(args) -> int:
     # line, where any user of the machine could read it).
     key_text = secrets.token_hex(32) if args.signing else None
     copilot = _copilot_config(args, lockstep=not realtime, world=world, worker_faults=worker_faults)
-    options = SessionOptions(endpoints=("udpin:127.0.0.1:0",), copilot=copilot,
-                             out_dir=out_dir, name=f"{name}-companion",
-                             signing_key=load_key(key_text) if key_text else None)
-    # The link heartbeats BOOT from here; the SITL starts now and its lockstep waits while it hears BOOT,
-    # so its start (imports, world, landing zones) runs beside the planner's warm-up. On a cold numba cache
-    # the kernels compile in a child process, so that this process keeps answering the SITL's mission
-    # uploads and heartbeating while they compile (in-process, numba's compiler held the link thread
-    # for seconds on busy cores); on a warm one they are only loaded, here.
-    session = CompanionSession(world, options, warm=True if kernels_warm() else "isolated")
+    # The SITL's process is forked here, while this one is still single-threaded and already holds the
+    # world and the imports (companion/sitl_child.py); it starts flying at `launch`, once the port exists.
+    proc = SitlChild.prefork()
+    try:
+        options = SessionOptions(endpoints=("udpin:127.0.0.1:0",), copilot=copilot,
+                                 out_dir=out_dir, name=f"{name}-companion",
+                                 signing_key=load_key(key_text) if key_text else None)
+        # The link heartbeats BOOT from here; the SITL starts now and its lockstep waits while it hears BOOT,
+        # so its start (world, landing zones) runs beside the planner's warm-up. On a cold numba cache
+        # the kernels compile in a child process, so that this process keeps answering the SITL's mission
+        # uploads and heartbeating while they compile (in-process, numba's compiler held the link thread
+        # for seconds on busy cores); on a warm one they are only loaded, here.
+        session = CompanionSession(world, options, warm=True if kernels_warm() else "isolated")
+    except BaseException:
+        proc.abandon()
+        raise
     port = session.link.bound_port
     budget = args.budget if not args.episodes else 1.0
     timing = (["--speedup", f"{args.realtime:g}"] if realtime else
               ["--lockstep", "--speedup", "inf", "--lockstep-timeout", f"{max(60.0, 4 * budget + 10):g}"])
-    cmd = [sys.executable, "-m", "companion.cli", "sitl", "--scenario", args.scenario, "--seed", str(seed), *timing,
-           "--endpoint", f"udpout:127.0.0.1:{port}", "--out-dir", str(out_dir), "--run-name", name,
-           "--pilot-deviation", str(args.pilot_deviation), "--pilot-delay", str(args.pilot_delay)]
+    argv = ["sitl", "--scenario", args.scenario, "--seed", str(seed), *timing,
+            "--endpoint", f"udpout:127.0.0.1:{port}", "--out-dir", str(out_dir), "--run-name", name,
+            "--pilot-deviation", str(args.pilot_deviation), "--pilot-delay", str(args.pilot_delay)]
     if args.terrain:
-        cmd += ["--terrain", args.terrain]
+        argv += ["--terrain", args.terrain]
     if args.max_steps:
-        cmd += ["--max-steps", str(args.max_steps)]
+        argv += ["--max-steps", str(args.max_steps)]
     if args.quiet:
-        cmd.append("--quiet")
+        argv.append("--quiet")
     mode = f"real time x{args.realtime:g}" if realtime else "lockstep"
     print(f"sm2p fly: {world.scenario.name} seed {seed}, SITL ({mode}) <-> companion on udp 127.0.0.1:{port}, "
           f"{f'{args.episodes} episodes' if args.episodes else f'{args.budget:g} s'} per step -> {out_dir}/{name}.*",
           file=sys.stderr, flush=True)
-    # The SITL ignores the terminal's Ctrl-C (its own process group): we stop it, so that the
-    # companion's summary and the SITL's partial outcome are both written.
-    env = dict(os.environ)
-    env.pop(SIGNING_ENV, None)
-    if key_text:
-        env[SIGNING_ENV] = key_text
-    proc = subprocess.Popen(cmd, start_new_session=True, env=env)
+    # The SITL ignores the terminal's Ctrl-C (its own session): we stop it, so that the companion's
+    # summary and the SITL's partial outcome are both written.
+    try:
+        proc.launch(argv, {SIGNING_ENV: key_text})
+    except BaseException:
+        proc.abandon()
+        session.link.stop()
+        raise
     try:
         summary = session.run(until=lambda: proc.poll() is not None)   # warms up first, signals handled
     finally:

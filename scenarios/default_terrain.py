@@ -13,7 +13,6 @@ import hashlib
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import distance_transform_edt, gaussian_filter
 
 from scenarios.cache import cache_dir, load_npz, save_npz_atomic
 from scenarios.geodesy import LocalFrame, MapBounds
@@ -58,6 +57,9 @@ def _plane_waves(n, e, rng, count, wl_min, wl_max):
 
 def relief(north: np.ndarray, east: np.ndarray, land: np.ndarray, p: ReliefParams, seed: int) -> np.ndarray:
     """Elevation on a grid (2-D arrays), before it is written as a raster."""
+    # Imported here: scipy.ndimage costs a third of a second, and a run reads the raster from the cache.
+    from scipy.ndimage import distance_transform_edt, gaussian_filter
+
     rng = np.random.default_rng(seed)
     along = north
     crest = p.crest_m + p.crest_swing_m * np.sin(2 * np.pi * along / 9000.0 + rng.uniform(0, 2 * np.pi))

@@ -61,7 +61,7 @@ class World:
     def landing_zones(self):
         from scenarios.landing_zones import landing_zones
 
-        return landing_zones(self.terrain.mesh())
+        return landing_zones(*self.terrain.mesh_arrays())   # no trimesh import: its arrays are enough
 
     def site_to_local(self, lat: float, lon: float) -> tuple[float, float]:
         n, e = self.frame.to_local(lat, lon)

@@ -249,12 +249,17 @@ def test_bench_overheads_split_a_runs_time_by_hand():
 
     # worker w1: ready at 100; run a starts 101 (1 s dispatch), spends 10 s on the worker of which the closed
     # loop took 9 (planning 6), result received 0.5 s after; run b starts 0.2 s after a finished.
+    # worker w2 finished loading at 104 and started run c at 104.3: its wait counts from its own
+    # readiness, not from w1's (nor is it free before it was ready).
     recs = [{"key": "a", "worker": "w1", "started_at": 101.0, "finished_at": 111.0, "wall_time_s": 9.0,
              "planning_s": 6.0},
             {"key": "b", "worker": "w1", "started_at": 111.2, "finished_at": 115.2, "wall_time_s": 4.0,
-             "planning_s": 3.5}]
-    over = run_overheads(recs, {"a": 111.5, "b": 115.3}, ready_at=100.0)
-    assert over == [pytest.approx((1.0 + 1.0 + 0.5, 3.0)), pytest.approx((0.2 + 0.0 + 0.1, 0.5))]
+             "planning_s": 3.5},
+            {"key": "c", "worker": "w2", "started_at": 104.3, "finished_at": 110.3, "wall_time_s": 6.0,
+             "planning_s": 2.0}]
+    over = run_overheads(recs, {"a": 111.5, "b": 115.3, "c": 110.3}, ready_at={"w1": 100.0, "w2": 104.0})
+    assert over == [pytest.approx((1.0 + 1.0 + 0.5, 3.0)), pytest.approx((0.2 + 0.0 + 0.1, 0.5)),
+                    pytest.approx((0.3, 4.0))]
 
 
 def test_the_terrain_file_binds_the_folder_by_its_content(tmp_path, real_terrain_path, capsys):

@@ -131,19 +131,21 @@ def run_campaign(args) -> int:
     return 1 if outcome.errors else 0
 
 
-def run_overheads(records, received: dict, ready_at: float) -> list[tuple[float, float]]:
+def run_overheads(records, received: dict, ready_at: dict) -> list[tuple[float, float]]:
     """Per run, its wall time beyond its planning, in two parts: (the campaign's: the wait between its
-    worker's previous task -- or the graphs' preparation -- and its start, its time on the worker around
-    the closed loop (the world, roadmap and kernels taken from the process's cache, or loaded on a
-    worker's first run), the way back to this process; the closed loop's: the run's own wall time beyond
-    its planning -- belief updates, root moves, the mission SSP, the truth's exact collision checks)."""
+    worker's previous task -- or that worker's preparation, `ready_at[worker]` -- and its start, its time
+    on the worker around the closed loop (the world, roadmap and kernels taken from the process's cache,
+    or loaded on a worker's first run), the way back to this process; the closed loop's: the run's own
+    wall time beyond its planning -- belief updates, root moves, the mission SSP, the truth's exact
+    collision checks)."""
     by_worker: dict = {}
     for r in records:
         by_worker.setdefault(r["worker"], []).append(r)
     out = []
-    for rs in by_worker.values():
-        free = ready_at
-        for r in sorted(rs, key=lambda r: r["started_at"]):
+    for worker, rs in by_worker.items():
+        rs = sorted(rs, key=lambda r: r["started_at"])
+        free = ready_at.get(worker, rs[0]["started_at"])
+        for r in rs:
             gap = max(0.0, r["started_at"] - free)
             back = max(0.0, received.get(r["key"], r["finished_at"]) - r["finished_at"])
             around = max(0.0, r["finished_at"] - r["started_at"] - r["wall_time_s"])
@@ -173,8 +175,10 @@ def run_bench(args) -> int:
     if outcome.errors:
         raise UserError(f"bench campaign: run {outcome.errors[0][0]} raised {outcome.errors[0][1]}")
     runs = len(records)
-    ready = max((p["finished_at"] for p in outcome.prepared), default=min(r["started_at"] for r in records))
-    elapsed = max(outcome.received.values()) - ready
+    ready: dict = {}                  # per worker, when its last preparation finished
+    for p in outcome.prepared:
+        ready[p["worker"]] = max(ready.get(p["worker"], 0.0), p["finished_at"])
+    elapsed = max(outcome.received.values()) - min(r["started_at"] for r in records)
     over = run_overheads(records, outcome.received, ready)
     planning = sum(r["planning_s"] for r in records)
     line = {"bench": "campaign", "via": plan.settings.via, "guide": plan.settings.guide,

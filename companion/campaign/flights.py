@@ -155,7 +155,7 @@ def _base(spec: RunSpec) -> dict:
             "settings": spec.settings.to_dict()}
 
 
-def fly(spec: RunSpec, prepared=None) -> dict:
+def fly(spec: RunSpec) -> dict:
     """The task a worker runs: one run, its record."""
     started = time.time()
     rec = fly_model(spec) if spec.settings.via == "model" else fly_mavlink(spec)
@@ -238,13 +238,27 @@ def fly_command(spec: RunSpec) -> list[str]:
     return cmd
 
 
+def flight_env(environ=None) -> dict[str, str]:
+    """The flight's environment. Where bytecode may not be written beside the sources
+    (PYTHONDONTWRITEBYTECODE), a flight keeps it under the cache directory instead (PYTHONPYCACHEPREFIX,
+    Python's own staleness check): otherwise every run compiles our modules from source again, a quarter
+    of a second of each run's start."""
+    env = dict(os.environ if environ is None else environ)
+    if env.get("PYTHONDONTWRITEBYTECODE") and not env.get("PYTHONPYCACHEPREFIX"):
+        from scenarios.cache import cache_dir
+
+        env.pop("PYTHONDONTWRITEBYTECODE")
+        env["PYTHONPYCACHEPREFIX"] = str(cache_dir() / "pycache")
+    return env
+
+
 def fly_mavlink(spec: RunSpec) -> dict:
     d = flight_dir(spec)
     d.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     with open(d / "fly.stderr", "w", encoding="utf-8") as err:
         proc = subprocess.run(fly_command(spec), stdout=subprocess.PIPE, stderr=err, text=True,
-                              preexec_fn=_die_with_parent, stdin=subprocess.DEVNULL)
+                              preexec_fn=_die_with_parent, stdin=subprocess.DEVNULL, env=flight_env())
     wall = time.perf_counter() - t0
     line = None
     for text in reversed(proc.stdout.splitlines()):
