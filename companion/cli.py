@@ -8,8 +8,11 @@ never grows with their options. Modules are imported lazily so `sm2p --help` sta
 from __future__ import annotations
 
 import argparse
+import atexit
 import importlib
+import os
 import sys
+import threading
 
 from scenarios.errors import UserError
 
@@ -51,18 +54,44 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    return _dispatch(argv)[0]
+
+
+def _dispatch(argv: list[str] | None) -> tuple[int, bool]:
+    """(exit code, whether the command asked to end its process without the interpreter's teardown)."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    quick = bool(getattr(args, "exit_without_teardown", False))
     try:
         code = args.func(args)
     except UserError as exc:
         print(f"sm2p {args.command}: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
+        return EXIT_USAGE, quick
     except KeyboardInterrupt:
         print(f"sm2p {args.command}: interrupted", file=sys.stderr)
-        return 130
-    return EXIT_OK if code is None else int(code)
+        return 130, quick
+    return (EXIT_OK if code is None else int(code)), quick
+
+
+def console() -> None:
+    """The `sm2p` program. A command that has closed everything it wrote when it returns (`fly`, `sitl`:
+    `set_defaults(exit_without_teardown=True)`) ends its process at once: the interpreter's teardown of a
+    thousand modules and numba's compiled libraries took 0.3-0.4 s a flight, a tenth of a campaign
+    flight's start-up. The atexit handlers still run; only with no other thread left (else the normal way,
+    which joins them)."""
+    code, quick = _dispatch(None)
+    if quick and threading.active_count() == 1:
+        run_exit_handlers = getattr(atexit, "_run_exitfuncs", None)
+        if run_exit_handlers is not None:
+            run_exit_handlers()
+            for stream in (sys.stdout, sys.stderr):
+                try:
+                    stream.flush()
+                except (OSError, ValueError):   # a reader gone, a stream closed: nothing left to keep
+                    pass
+            os._exit(code)
+    sys.exit(code)
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    console()

@@ -316,7 +316,7 @@ def register(subparsers, bench) -> None:
                         "`sm2p report TLOG` makes the page later)")
     p.add_argument("--quiet", action="store_true", help="no SITL progress lines on stderr")
     _add_planning_args(p)
-    p.set_defaults(func=run_fly)
+    p.set_defaults(func=run_fly, exit_without_teardown=True)
 
     c = subparsers.add_parser(
         "companion", help="the co-pilot attached to a MAVLink stream (component 191 of the vehicle's system)",

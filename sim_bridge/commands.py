@@ -117,7 +117,7 @@ def register(subparsers, bench) -> None:
     p.add_argument("--no-tlog", action="store_true", help="do not write a tlog")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     add_signing_argument(p)
-    p.set_defaults(func=cmd_sitl)
+    p.set_defaults(func=cmd_sitl, exit_without_teardown=True)
 
     m = subparsers.add_parser(
         "mission-control", help="the scenario's ground station (system 255, component 190) as its own process",
