@@ -30,6 +30,23 @@ def test_single_and_batch_lookup_agree_with_brute_force(vertices):
         assert regions.region_of(states[k]) == expected[k]
 
 
+def test_belief_clouds_are_located_as_brute_force_does(vertices):
+    """The candidate shortcut for a compact cloud (one region, a few at a border, a spread cloud)."""
+    rng = np.random.default_rng(14)
+    regions = VoronoiRegions(vertices)
+    # a point on the border of two regions: the midpoint of a vertex and its nearest neighbour
+    d = np.linalg.norm(vertices[:, None] - vertices[None], axis=2) + np.eye(len(vertices)) * 1e9
+    border = 0.5 * (vertices[5] + vertices[int(np.argmin(d[5]))])
+    seen_counts = set()
+    for centre, spread in [(vertices[3] + 1.0, 20.0), (border, 20.0), (border, 300.0), (np.zeros(3), 4000.0)]:
+        for _ in range(5):
+            cloud = centre + rng.normal(0.0, spread, size=(2000, 3))
+            got = regions.regions_of(cloud)
+            assert np.array_equal(got, _brute_regions(vertices, cloud))
+            seen_counts.add(min(len(np.unique(got)), 3))
+    assert seen_counts == {1, 2, 3}       # one region, a border, many: every path was taken
+
+
 def test_max_mass_region_and_mean_state_region(vertices):
     rng = np.random.default_rng(13)
     regions = VoronoiRegions(vertices)

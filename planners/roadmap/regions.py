@@ -38,10 +38,28 @@ class VoronoiRegions:
         return int(self._tree.query(p)[1])
 
     def regions_of(self, points: np.ndarray) -> np.ndarray:
-        """Region of each of many positions or states [N, >=3] -> int64[N]."""
+        """Region of each of many positions or states [N, >=3] -> int64[N].
+
+        A belief is a cloud tens of metres wide among vertices hundreds of metres apart, so the
+        vertices any particle can be nearest to are few: with c the cloud's centre, r its radius and
+        d the distance from c to its nearest vertex, a particle's nearest vertex lies within d + 2r of c
+        (triangle inequality), and only those candidates are compared (ties: the lowest index). A
+        spread cloud goes to the KD-tree as a whole."""
         pts = np.asarray(points, dtype=np.float64)
-        pts = pts.reshape(-1, pts.shape[-1])[:, :3]
-        return self._tree.query(pts)[1].astype(np.int64)
+        pts = np.ascontiguousarray(pts.reshape(-1, pts.shape[-1])[:, :3])
+        if len(pts) < 32:
+            return self._tree.query(pts)[1].astype(np.int64)
+        centre = pts.mean(axis=0)
+        radius = float(np.sqrt(((pts - centre) ** 2).sum(axis=1).max()))
+        d_centre = float(self._tree.query(centre)[0])
+        candidates = np.sort(np.asarray(self._tree.query_ball_point(centre, d_centre + 2.0 * radius + 1e-6),
+                                        dtype=np.int64))
+        if len(candidates) == 1:
+            return np.full(len(pts), candidates[0], dtype=np.int64)
+        if len(candidates) == 0 or len(candidates) > 16:
+            return self._tree.query(pts)[1].astype(np.int64)
+        d2 = np.stack([((pts - self.positions[k]) ** 2).sum(axis=1) for k in candidates], axis=1)
+        return candidates[np.argmin(d2, axis=1)]
 
     def region_mass(self, points: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
         """Total (normalised) weight of the particles in each region -> float[V]."""
