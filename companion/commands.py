@@ -164,6 +164,7 @@ def run_fly(args) -> int:
     # The SITL's process is forked here, while this one is still single-threaded and already holds the
     # world and the imports (companion/sitl_child.py); it starts flying at `launch`, once the port exists.
     proc = SitlChild.prefork()
+    session = None
     try:
         options = SessionOptions(endpoints=("udpin:127.0.0.1:0",), copilot=copilot,
                                  out_dir=out_dir, name=f"{name}-companion",
@@ -174,33 +175,19 @@ def run_fly(args) -> int:
         # uploads and heartbeating while they compile (in-process, numba's compiler held the link thread
         # for seconds on busy cores); on a warm one they are only loaded, here.
         session = CompanionSession(world, options, warm=True if kernels_warm() else "isolated")
-    except BaseException:
-        proc.abandon()
-        raise
-    port = session.link.bound_port
-    budget = args.budget if not args.episodes else 1.0
-    timing = (["--speedup", f"{args.realtime:g}"] if realtime else
-              ["--lockstep", "--speedup", "inf", "--lockstep-timeout", f"{max(60.0, 4 * budget + 10):g}"])
-    argv = ["sitl", "--scenario", args.scenario, "--seed", str(seed), *timing,
-            "--endpoint", f"udpout:127.0.0.1:{port}", "--out-dir", str(out_dir), "--run-name", name,
-            "--pilot-deviation", str(args.pilot_deviation), "--pilot-delay", str(args.pilot_delay)]
-    if args.terrain:
-        argv += ["--terrain", args.terrain]
-    if args.max_steps:
-        argv += ["--max-steps", str(args.max_steps)]
-    if args.quiet:
-        argv.append("--quiet")
-    mode = f"real time x{args.realtime:g}" if realtime else "lockstep"
-    print(f"sm2p fly: {world.scenario.name} seed {seed}, SITL ({mode}) <-> companion on udp 127.0.0.1:{port}, "
-          f"{f'{args.episodes} episodes' if args.episodes else f'{args.budget:g} s'} per step -> {out_dir}/{name}.*",
-          file=sys.stderr, flush=True)
-    # The SITL ignores the terminal's Ctrl-C (its own session): we stop it, so that the companion's
-    # summary and the SITL's partial outcome are both written.
-    try:
+        port = session.link.bound_port
+        argv = _sitl_argv(args, seed, port, out_dir, name, realtime)
+        mode = f"real time x{args.realtime:g}" if realtime else "lockstep"
+        print(f"sm2p fly: {world.scenario.name} seed {seed}, SITL ({mode}) <-> companion on udp 127.0.0.1:{port}, "
+              f"{f'{args.episodes} episodes' if args.episodes else f'{args.budget:g} s'} per step -> "
+              f"{out_dir}/{name}.*", file=sys.stderr, flush=True)
+        # The SITL ignores the terminal's Ctrl-C (its own session): we stop it, so that the companion's
+        # summary and the SITL's partial outcome are both written.
         proc.launch(argv, {SIGNING_ENV: key_text})
     except BaseException:
         proc.abandon()
-        session.link.stop()
+        if session is not None:
+            session.link.stop()
         raise
     try:
         summary = session.run(until=lambda: proc.poll() is not None)   # warms up first, signals handled
@@ -232,6 +219,23 @@ def run_fly(args) -> int:
     if session.stop_reason:
         return {"SIGINT": 130, "SIGTERM": 143}[session.stop_reason]
     return code if code in (0, 3, 130, 143) else 1
+
+
+def _sitl_argv(args, seed: int, port: int, out_dir: Path, name: str, realtime: bool) -> list[str]:
+    """The `sm2p sitl` command line of `sm2p fly`'s SITL, speaking to the companion's port."""
+    budget = args.budget if not args.episodes else 1.0
+    timing = (["--speedup", f"{args.realtime:g}"] if realtime else
+              ["--lockstep", "--speedup", "inf", "--lockstep-timeout", f"{max(60.0, 4 * budget + 10):g}"])
+    argv = ["sitl", "--scenario", args.scenario, "--seed", str(seed), *timing,
+            "--endpoint", f"udpout:127.0.0.1:{port}", "--out-dir", str(out_dir), "--run-name", name,
+            "--pilot-deviation", str(args.pilot_deviation), "--pilot-delay", str(args.pilot_delay)]
+    if args.terrain:
+        argv += ["--terrain", args.terrain]
+    if args.max_steps:
+        argv += ["--max-steps", str(args.max_steps)]
+    if args.quiet:
+        argv.append("--quiet")
+    return argv
 
 
 def _fly_report(tlog: Path, out_dir: Path, args, world) -> str | None:

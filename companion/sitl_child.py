@@ -7,9 +7,10 @@ process would (`companion.cli.main`), so the SITL's code path is the same either
 
 The fork happens before the companion's session exists (its threads would not survive a fork, and a lock
 one of them held would stay held in the child): the child waits on a pipe for its command line, which
-names the port the session binds afterwards. Without `os.fork`, or when the process already runs other
-threads, `launch` starts `python -m companion.cli` instead. Either way the child has its own session (the
-terminal's Ctrl-C is for `sm2p fly`, which stops the SITL itself) and, on Linux, dies with its parent.
+names the port the session binds afterwards. Without `os.fork` (or when it fails), or when the process
+already runs other threads, `launch` starts `python -m companion.cli` instead. Either way the child has
+its own session (the terminal's Ctrl-C is for `sm2p fly`, which stops the SITL itself); the forked one,
+on Linux, also dies with its parent (the exec'd one is stopped by `sm2p fly` on its way out, as before).
 """
 from __future__ import annotations
 
@@ -23,8 +24,9 @@ import time
 import traceback
 
 
-def _die_with_parent(sig: int = signal.SIGTERM) -> None:
-    """Linux prctl(PR_SET_PDEATHSIG): a killed `sm2p fly` leaves no SITL flying on behind it."""
+def die_with_parent(sig: int = signal.SIGTERM) -> None:
+    """In a child process: receive `sig` when the parent dies (Linux prctl PR_SET_PDEATHSIG; elsewhere
+    nothing), so that a killed `sm2p fly` leaves no SITL flying on, a lost campaign worker no flight."""
     try:
         import ctypes
 
@@ -42,10 +44,12 @@ def _read_all(fd: int) -> bytes:
         chunks.append(chunk)
 
 
-def _child_main(fd: int) -> int:
+def _child_main(fd: int, parent: int) -> int:
     """In the forked child: wait for {"argv", "env"} from the parent, then run that command."""
     os.setsid()
-    _die_with_parent()
+    die_with_parent()
+    if os.getppid() != parent:       # the parent died before the death signal was armed
+        return 0
     data = _read_all(fd)
     os.close(fd)
     if not data:                     # the parent gave up before the launch (an error, a signal)
@@ -80,12 +84,18 @@ class SitlChild:
         r, w = os.pipe()
         sys.stdout.flush()
         sys.stderr.flush()
-        pid = os.fork()
+        parent = os.getpid()
+        try:
+            pid = os.fork()
+        except OSError:                                # no memory, no process slot: the exec'd way
+            os.close(r)
+            os.close(w)
+            return child
         if pid == 0:                                   # the child: never returns into the caller
             code = 1
             try:
                 os.close(w)
-                code = _child_main(r)
+                code = _child_main(r, parent)
             except SystemExit as exc:
                 code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
             except BaseException:                      # noqa: BLE001 - the child must exit, not unwind
@@ -121,11 +131,15 @@ class SitlChild:
         self.pid = self._popen.pid
 
     def abandon(self) -> None:
-        """Before `launch`: the forked child exits without running anything; reaped here."""
+        """Instead of a `launch` that did not happen or failed: a forked child reads an empty order and
+        exits without running anything, a started process is killed; either is reaped here."""
         if self._pipe is not None:
             os.close(self._pipe)
             self._pipe = None
-            self.wait()
+        if self.pid is not None and self.poll() is None:
+            if self._popen is not None:
+                self._popen.kill()
+            self.wait(timeout=30)
 
     def poll(self) -> int | None:
         if self._popen is not None:

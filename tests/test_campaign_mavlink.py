@@ -28,8 +28,9 @@ def test_mavlink_campaign_flies_runs_as_sm2p_fly_on_ports_that_never_collide(tmp
     recs = [json.loads(x) for x in (out / "runs.jsonl").read_text().splitlines()]
     assert sorted(r["key"] for r in recs) == ["s1-g0-r0-30ep-mass", "s1-g0-r1-30ep-mass"]
     a, b = recs
-    # Two companion ports the kernel handed out. (Whether Dask runs them at the same time depends on how
-    # long the second worker takes to load: the overlap is the next test's.)
+    # One run to each worker (never more runs in flight than the cluster has threads, so the second goes
+    # to the free worker, not behind the first), on two companion ports the kernel handed out.
+    assert a["worker"] != b["worker"]
     assert isinstance(a["port"], int) and isinstance(b["port"], int) and a["port"] != b["port"]
     start_n, start_e = float(world1.start_state[0]), float(world1.start_state[1])
     for r in recs:
@@ -67,10 +68,25 @@ def test_two_mavlink_flights_at_the_same_time_keep_to_their_own_ports(tmp_path):
              for seed in (0, 1)]
     with ThreadPoolExecutor(2) as pool:
         a, b = pool.map(flights.fly, specs)
-    assert a["started_at"] < b["finished_at"] and b["started_at"] < a["finished_at"]      # they overlapped
+    # The two companions held their ports at the same time: each companion's tlog spans its link's life
+    # (its first BOOT heartbeat, sent once the port is bound, to its last record; the records' own time
+    # stamps), and the two spans intersect.
+    spans = [_tlog_span(tmp_path / "flights" / r["key"] / f"{r['key']}-companion.tlog") for r in (a, b)]
+    assert spans[0][0] < spans[1][1] and spans[1][0] < spans[0][1], spans
     assert isinstance(a["port"], int) and isinstance(b["port"], int) and a["port"] != b["port"]
     for r, seed in ((a, 0), (b, 1)):
         assert r["run_seed"] == seed and 1 <= r["steps"] <= 6
         # each SITL's tlog holds its own flight only: as many SIM_STATE steps as that run flew
         d = tmp_path / "flights" / r["key"]
         assert len(flights.tlog_track(d / f"{r['key']}.tlog", "1")) == len(r["track"])
+
+
+def _tlog_span(path: Path) -> tuple[float, float]:
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(path))
+    first = last = None
+    while (msg := log.recv_match()) is not None:
+        first = msg._timestamp if first is None else first
+        last = msg._timestamp
+    return first, last

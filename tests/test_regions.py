@@ -31,20 +31,27 @@ def test_single_and_batch_lookup_agree_with_brute_force(vertices):
 
 
 def test_belief_clouds_are_located_as_brute_force_does(vertices):
-    """The candidate shortcut for a compact cloud (one region, a few at a border, a spread cloud)."""
+    """The candidate shortcut for a compact cloud: one candidate, a few (a border, a ring of vertices
+    round the cloud), too many (a spread cloud: the KD-tree); each path taken, each exact."""
     rng = np.random.default_rng(14)
-    regions = VoronoiRegions(vertices)
-    # a point on the border of two regions: the midpoint of a vertex and its nearest neighbour
-    d = np.linalg.norm(vertices[:, None] - vertices[None], axis=2) + np.eye(len(vertices)) * 1e9
-    border = 0.5 * (vertices[5] + vertices[int(np.argmin(d[5]))])
-    seen_counts = set()
-    for centre, spread in [(vertices[3] + 1.0, 20.0), (border, 20.0), (border, 300.0), (np.zeros(3), 4000.0)]:
-        for _ in range(5):
+    hub = np.array([0.0, 0.0, 700.0])
+    ring = hub + 120.0 * np.column_stack([np.cos(np.arange(6) * np.pi / 3), np.sin(np.arange(6) * np.pi / 3),
+                                          np.zeros(6)])
+    verts = np.concatenate([vertices, ring])
+    regions = VoronoiRegions(verts)
+    d = np.linalg.norm(verts[:, None] - verts[None], axis=2) + np.eye(len(verts)) * 1e9
+    border = 0.5 * (verts[5] + verts[int(np.argmin(d[5]))])
+    paths = set()
+    for centre, spread in [(verts[3] + 1.0, 20.0), (border, 20.0), (hub, 15.0), (np.zeros(3), 4000.0)]:
+        for _ in range(3):
             cloud = centre + rng.normal(0.0, spread, size=(2000, 3))
+            candidates = regions.candidates_for(cloud)
+            paths.add("tree" if candidates is None else min(len(candidates), 3))
             got = regions.regions_of(cloud)
-            assert np.array_equal(got, _brute_regions(vertices, cloud))
-            seen_counts.add(min(len(np.unique(got)), 3))
-    assert seen_counts == {1, 2, 3}       # one region, a border, many: every path was taken
+            assert np.array_equal(got, _brute_regions(verts, cloud))
+    assert paths == {1, 2, 3, "tree"}
+    hub_cloud = hub + rng.normal(0.0, 15.0, size=(2000, 3))
+    assert 3 <= len(np.unique(regions.regions_of(hub_cloud))) <= 6      # the ring's regions share the cloud
 
 
 def test_max_mass_region_and_mean_state_region(vertices):

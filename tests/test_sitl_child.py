@@ -66,15 +66,20 @@ def test_with_threads_running_the_sitl_is_a_new_interpreter():
 
 
 def _children(pid: int) -> list[int]:
-    try:
-        text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
-    except OSError:
-        return []
-    return [int(x) for x in text.split()]
+    """Processes whose parent is `pid`, from /proc/*/stat (field 4)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux /proc")
+@pytest.mark.skipif(not Path("/proc/self/stat").is_file(), reason="needs Linux /proc")
 def test_a_killed_fly_leaves_no_sitl_flying(tmp_path):
     fly = subprocess.Popen([sys.executable, "-m", "companion.cli", "fly", "--out-dir", str(tmp_path), "--run-name",
                             "k", "--no-map", "--no-report", "--quiet", "--guide", "straight", "--episodes", "400",

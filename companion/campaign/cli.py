@@ -175,10 +175,13 @@ def run_bench(args) -> int:
     if outcome.errors:
         raise UserError(f"bench campaign: run {outcome.errors[0][0]} raised {outcome.errors[0][1]}")
     runs = len(records)
-    ready: dict = {}                  # per worker, when its last preparation finished
+    # Per worker, when its last preparation finished; a worker that prepared nothing (`--via mavlink`:
+    # no preloads) was free from the first preparation on, when the runs could start.
+    first_ready = min((p["finished_at"] for p in outcome.prepared), default=min(r["started_at"] for r in records))
+    ready: dict = {r["worker"]: first_ready for r in records}
     for p in outcome.prepared:
-        ready[p["worker"]] = max(ready.get(p["worker"], 0.0), p["finished_at"])
-    elapsed = max(outcome.received.values()) - min(r["started_at"] for r in records)
+        ready[p["worker"]] = max(ready.get(p["worker"], first_ready), p["finished_at"])
+    elapsed = max(outcome.received.values()) - first_ready
     over = run_overheads(records, outcome.received, ready)
     planning = sum(r["planning_s"] for r in records)
     line = {"bench": "campaign", "via": plan.settings.via, "guide": plan.settings.guide,

@@ -30,6 +30,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from companion.campaign.config import RunSpec, Settings
+from companion.sitl_child import die_with_parent
 
 MODEL_CAUSES = {"goal": "goal", "terrain": "terrain", "obstacle": "obstacle", "no_fly_zone": "no_fly_zone",
                 "land_failed": "landing_failed", "fuel": "fuel", "steps": "step_limit"}
@@ -208,14 +209,8 @@ def flight_dir(spec: RunSpec) -> Path:
 
 
 def _die_with_parent() -> None:
-    """In the child before exec: SIGKILL when the worker that started it dies (Linux prctl), so a lost
-    worker leaves no flight behind."""
-    try:
-        import ctypes
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)   # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
+    """In the child before exec: SIGKILL when the worker that started it dies."""
+    die_with_parent(signal.SIGKILL)
 
 
 def fly_command(spec: RunSpec) -> list[str]:
@@ -238,27 +233,13 @@ def fly_command(spec: RunSpec) -> list[str]:
     return cmd
 
 
-def flight_env(environ=None) -> dict[str, str]:
-    """The flight's environment. Where bytecode may not be written beside the sources
-    (PYTHONDONTWRITEBYTECODE), a flight keeps it under the cache directory instead (PYTHONPYCACHEPREFIX,
-    Python's own staleness check): otherwise every run compiles our modules from source again, a quarter
-    of a second of each run's start."""
-    env = dict(os.environ if environ is None else environ)
-    if env.get("PYTHONDONTWRITEBYTECODE") and not env.get("PYTHONPYCACHEPREFIX"):
-        from scenarios.cache import cache_dir
-
-        env.pop("PYTHONDONTWRITEBYTECODE")
-        env["PYTHONPYCACHEPREFIX"] = str(cache_dir() / "pycache")
-    return env
-
-
 def fly_mavlink(spec: RunSpec) -> dict:
     d = flight_dir(spec)
     d.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     with open(d / "fly.stderr", "w", encoding="utf-8") as err:
         proc = subprocess.run(fly_command(spec), stdout=subprocess.PIPE, stderr=err, text=True,
-                              preexec_fn=_die_with_parent, stdin=subprocess.DEVNULL, env=flight_env())
+                              preexec_fn=_die_with_parent, stdin=subprocess.DEVNULL)
     wall = time.perf_counter() - t0
     line = None
     for text in reversed(proc.stdout.splitlines()):

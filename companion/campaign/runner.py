@@ -59,15 +59,9 @@ class _Cluster:
             except (OSError, TimeoutError, ValueError) as exc:
                 raise UserError(f"--scheduler {plan.scheduler}: cannot connect ({exc})") from None
         else:
-            import dask
-
             n = plan.workers or default_workers()
-            # A worker is sent a run only when it is free (saturation 1.0; Dask's default 1.1 gives a
-            # one-thread worker a second run to hold while another worker may be idle, and a run held
-            # there waits until work stealing moves it). Read when the scheduler starts.
-            with dask.config.set({"distributed.scheduler.worker-saturation": 1.0}):
-                self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                            dashboard_address=None, silence_logs=logging.ERROR, memory_limit=0)
+            self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                                        silence_logs=logging.ERROR, memory_limit=0)
             self.client = Client(self.cluster)
 
     def workers(self) -> int:
@@ -90,16 +84,40 @@ def _progress(total: int, initial: int, enabled: bool):
 
 def _preload(client, spec, done_on: str, tag: str) -> list:
     """With `--via model`, every other worker loads the first graph's world, roadmap and kernels before
-    its first run (a task pinned to it, submitted ahead of the runs, which then wait for a free worker):
-    the loading is then the campaign's start, not a run's time. (A `--via mavlink` run is a process of its
-    own, which loads everything itself.) Nothing waits for these: a worker lost before its turn leaves its
-    task unassigned."""
+    its first run (a task pinned to it; the runs are submitted when these are done): the loading is then
+    the campaign's start, not a run's time. (A `--via mavlink` run is a process of its own, which loads
+    everything itself.)"""
     if spec.settings.via != "model":
         return []
-    return [client.submit(flights.prepare, spec.scenario, spec.graph, spec.settings, warm=True,
-                          workers=[addr], allow_other_workers=False, priority=1, key=f"preload-{i}-{tag}",
-                          pure=False)
-            for i, addr in enumerate(client.scheduler_info().get("workers", {})) if addr != done_on]
+    pinned = {addr: client.submit(flights.prepare, spec.scenario, spec.graph, spec.settings, warm=True,
+                                  workers=[addr], allow_other_workers=False, priority=1,
+                                  key=f"preload-{i}-{tag}", pure=False)
+              for i, addr in enumerate(client.scheduler_info().get("workers", {})) if addr != done_on}
+    _await_preloads(client, pinned)
+    return list(pinned.values())
+
+
+def _await_preloads(client, pinned: dict, poll_s: float = 0.5) -> None:
+    """Until each preload has finished (or failed) or its worker is gone: a task pinned to a lost
+    worker would wait for ever."""
+    from dask.distributed import wait
+
+    waiting = dict(pinned)
+    while waiting:
+        try:
+            wait(list(waiting.values()), timeout=poll_s)
+        except TimeoutError:
+            pass
+        alive = set(client.scheduler_info().get("workers", {}))
+        waiting = {a: f for a, f in waiting.items() if f.status == "pending" and a in alive}
+
+
+def _threads(client) -> int:
+    """The cluster's threads now (workers may join or leave a running scheduler)."""
+    try:
+        return max(1, sum(client.nthreads().values()))
+    except (OSError, TimeoutError):
+        return 1
 
 
 def run(plan: Plan, store: RunStore, progress: bool = True, log=print) -> Outcome:
@@ -126,9 +144,12 @@ def run(plan: Plan, store: RunStore, progress: bool = True, log=print) -> Outcom
                                             key=f"prepare-s{spec.scenario}-g{spec.graph}-{tag}", pure=False)
                 first = first or prepares[g]
         # A graph's runs are submitted once its preparation is done, as tasks of their own (no Dask
-        # dependency on it: a dependent task waits on the worker that holds its input until the other
-        # workers steal it, measured at up to 1.2 s idle between a worker's runs). Priority in the plan's
-        # order (run seed outermost): an interrupted campaign has whole cells.
+        # dependency on it: a dependent task waits on the worker that holds its input until another worker
+        # steals it, measured at up to 1.2 s idle between a worker's runs), and no more at a time than the
+        # cluster has threads: Dask hands a task to the least busy worker, so each goes to a free one (a
+        # few tasks are not queued on the scheduler whatever its worker-saturation, and a worker holding
+        # a second run while another is idle waits for work stealing). In the plan's order (run seed
+        # outermost): an interrupted campaign has whole cells.
         order = {spec.key: i for i, spec in enumerate(todo)}
         by_graph: dict = {}
         for spec in todo:
@@ -136,13 +157,24 @@ def run(plan: Plan, store: RunStore, progress: bool = True, log=print) -> Outcom
         graph_of = {f.key: g for g, f in prepares.items()}
         futures: dict = {}
         preloads: list = []
+        ready: list = []                       # runs whose graph is prepared, not yet submitted
         pending = as_completed(list(prepares.values()))
+
+        def top_up() -> None:
+            free = _threads(client) - len(futures)
+            while ready and free > 0:
+                spec = ready.pop(0)
+                fut = client.submit(flights.fly, spec, key=f"run-{spec.key}-{tag}", pure=False)
+                futures[fut.key] = spec
+                pending.add(fut)
+                out.submitted += 1
+                free -= 1
+
         keys = {s.key for s in specs}
         ok = sum(1 for r in store.records if r.get("success") and r["key"] in keys)
         done_before = len(specs) - len(todo)
         bar = _progress(len(specs), done_before, progress)
         bar.set_postfix_str(f"{ok} ok")
-        t_runs = None
         try:
             for fut in pending:
                 if fut.key in graph_of:
@@ -150,12 +182,8 @@ def run(plan: Plan, store: RunStore, progress: bool = True, log=print) -> Outcom
                     if fut.status == "finished":
                         if fut.key == first.key:
                             preloads = _preload(client, todo[0], fut.result()["worker"], tag)
-                        for spec in graph_specs:
-                            run = client.submit(flights.fly, spec, priority=-order[spec.key],
-                                                key=f"run-{spec.key}-{tag}", pure=False)
-                            futures[run.key] = spec
-                            pending.add(run)
-                        out.submitted += len(graph_specs)
+                        ready = sorted(ready + graph_specs, key=lambda sp: order[sp.key])
+                        top_up()
                         continue
                     exc = fut.exception()
                     msg = f"{type(exc).__name__}: {exc}".splitlines()[0]
@@ -165,12 +193,10 @@ def run(plan: Plan, store: RunStore, progress: bool = True, log=print) -> Outcom
                                   file=sys.stderr)
                         bar.update(1)
                     continue
-                spec = futures[fut.key]
+                spec = futures.pop(fut.key)
                 if fut.status == "finished":
                     rec = fut.result()
                     out.received[spec.key] = time.time()
-                    if t_runs is None:
-                        t_runs = time.perf_counter()
                     store.append(rec)
                     out.written += 1
                     ok += bool(rec.get("success"))
@@ -182,6 +208,7 @@ def run(plan: Plan, store: RunStore, progress: bool = True, log=print) -> Outcom
                 bar.update(1)
                 bar.set_postfix_str(f"{ok} ok")
                 fut.release()
+                top_up()
         finally:
             bar.close()
         for f in [*prepares.values(), *preloads]:

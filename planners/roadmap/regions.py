@@ -40,26 +40,32 @@ class VoronoiRegions:
     def regions_of(self, points: np.ndarray) -> np.ndarray:
         """Region of each of many positions or states [N, >=3] -> int64[N].
 
-        A belief is a cloud tens of metres wide among vertices hundreds of metres apart, so the
-        vertices any particle can be nearest to are few: with c the cloud's centre, r its radius and
-        d the distance from c to its nearest vertex, a particle's nearest vertex lies within d + 2r of c
-        (triangle inequality), and only those candidates are compared (ties: the lowest index). A
-        spread cloud goes to the KD-tree as a whole."""
-        pts = np.asarray(points, dtype=np.float64)
-        pts = np.ascontiguousarray(pts.reshape(-1, pts.shape[-1])[:, :3])
-        if len(pts) < 32:
+        A belief is a cloud tens of metres wide among vertices hundreds of metres apart, so only the
+        few vertices of `candidates_for` are compared (ties: the lowest index); a spread cloud goes to
+        the KD-tree as a whole."""
+        pts = _positions(points)
+        candidates = self.candidates_for(pts)
+        if candidates is None:
             return self._tree.query(pts)[1].astype(np.int64)
+        if len(candidates) == 1:
+            return np.full(len(pts), candidates[0], dtype=np.int64)
+        d2 = np.stack([((pts - self.positions[k]) ** 2).sum(axis=1) for k in candidates], axis=1)
+        return candidates[np.argmin(d2, axis=1)]
+
+    def candidates_for(self, points: np.ndarray, most: int = 16) -> np.ndarray | None:
+        """The vertices a cloud's particles can be nearest to, sorted; None for a small or spread cloud
+        (more than `most`). With c the cloud's centre, r its radius and d the distance from c to its
+        nearest vertex, a particle's nearest vertex lies within d + 2r of c (triangle inequality)."""
+        pts = _positions(points)
+        if len(pts) < 32 or not np.isfinite(pts).all():
+            return None
         centre = pts.mean(axis=0)
         radius = float(np.sqrt(((pts - centre) ** 2).sum(axis=1).max()))
         d_centre = float(self._tree.query(centre)[0])
-        candidates = np.sort(np.asarray(self._tree.query_ball_point(centre, d_centre + 2.0 * radius + 1e-6),
-                                        dtype=np.int64))
-        if len(candidates) == 1:
-            return np.full(len(pts), candidates[0], dtype=np.int64)
-        if len(candidates) == 0 or len(candidates) > 16:
-            return self._tree.query(pts)[1].astype(np.int64)
-        d2 = np.stack([((pts - self.positions[k]) ** 2).sum(axis=1) for k in candidates], axis=1)
-        return candidates[np.argmin(d2, axis=1)]
+        found = self._tree.query_ball_point(centre, d_centre + 2.0 * radius + 1e-6)
+        if not 1 <= len(found) <= most:
+            return None
+        return np.sort(np.asarray(found, dtype=np.int64))
 
     def region_mass(self, points: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
         """Total (normalised) weight of the particles in each region -> float[V]."""
@@ -80,6 +86,11 @@ class VoronoiRegions:
         pts = np.asarray(points, dtype=np.float64)[:, :3]
         w = np.ones(len(pts)) if weights is None else np.asarray(weights, dtype=np.float64).reshape(-1)
         return self.region_of(np.average(pts, axis=0, weights=w))
+
+
+def _positions(points) -> np.ndarray:
+    pts = np.asarray(points, dtype=np.float64)
+    return np.ascontiguousarray(pts.reshape(-1, pts.shape[-1])[:, :3])
 
 
 # ---------------------------------------------------------------------- zones vs edges
