@@ -62,7 +62,7 @@ def test_mavlink_campaign_flies_runs_as_sm2p_fly_on_ports_that_never_collide(tmp
 def test_two_mavlink_flights_at_the_same_time_keep_to_their_own_ports(tmp_path):
     from concurrent.futures import ThreadPoolExecutor
 
-    settings = Settings(via="mavlink", guide="straight", particles=300, max_steps=6)
+    settings = Settings(via="mavlink", guide="straight", particles=300, max_steps=150)   # long enough to overlap
     budget = Budget("ep", 30.0)
     specs = [RunSpec(run_key("1", 0, seed, budget, "mass"), "1", 0, seed, budget, "mass", settings, str(tmp_path))
              for seed in (0, 1)]
@@ -75,7 +75,7 @@ def test_two_mavlink_flights_at_the_same_time_keep_to_their_own_ports(tmp_path):
     assert spans[0][0] < spans[1][1] and spans[1][0] < spans[0][1], spans
     assert isinstance(a["port"], int) and isinstance(b["port"], int) and a["port"] != b["port"]
     for r, seed in ((a, 0), (b, 1)):
-        assert r["run_seed"] == seed and 1 <= r["steps"] <= 6
+        assert r["run_seed"] == seed and 1 <= r["steps"] <= 150
         # each SITL's tlog holds its own flight only: as many SIM_STATE steps as that run flew
         d = tmp_path / "flights" / r["key"]
         assert len(flights.tlog_track(d / f"{r['key']}.tlog", "1")) == len(r["track"])

@@ -6,7 +6,9 @@ By default a `LocalCluster` with one single-threaded worker process per core (`-
 cache or built, once, on a worker); the first one also compiles the planner's kernels, and every other
 task waits for it, so that numba compiles once and the other processes load its cache; with `--via model`
 each other worker then loads the first graph's world, roadmap and kernels before its first run. A graph's
-runs are submitted when its preparation is done, one task each, sent to a worker only when it is free. A worker lost mid-run (killed, crashed, its machine gone) is Dask's to handle: the scheduler
+runs are submitted when its preparation is done, one task each, and never more at a time than the cluster
+has free threads (a loading worker counts as busy), so that each goes to a free worker. A worker lost
+mid-run (killed, crashed, its machine gone) is Dask's to handle: the scheduler
 gives the task to another worker (up to `distributed.scheduler.allowed-failures` times), so the loss
 costs that run's time only. Results are taken as they complete and written to the store at once;
 a run that raises is reported (one line) and left for the next start of the campaign.
@@ -82,42 +84,25 @@ def _progress(total: int, initial: int, enabled: bool):
                 dynamic_ncols=True, smoothing=0.1)
 
 
-def _preload(client, spec, done_on: str, tag: str) -> list:
+def _preload(client, spec, done_on: str, tag: str) -> dict:
     """With `--via model`, every other worker loads the first graph's world, roadmap and kernels before
-    its first run (a task pinned to it; the runs are submitted when these are done): the loading is then
-    the campaign's start, not a run's time. (A `--via mavlink` run is a process of its own, which loads
-    everything itself.)"""
+    its first run (a task pinned to it, counted as busy until it is done): the loading is then the
+    campaign's start, not a run's time. (A `--via mavlink` run is a process of its own, which loads
+    everything itself.) {worker address: future}."""
     if spec.settings.via != "model":
-        return []
-    pinned = {addr: client.submit(flights.prepare, spec.scenario, spec.graph, spec.settings, warm=True,
-                                  workers=[addr], allow_other_workers=False, priority=1,
-                                  key=f"preload-{i}-{tag}", pure=False)
-              for i, addr in enumerate(client.scheduler_info().get("workers", {})) if addr != done_on}
-    _await_preloads(client, pinned)
-    return list(pinned.values())
+        return {}
+    return {addr: client.submit(flights.prepare, spec.scenario, spec.graph, spec.settings, warm=True,
+                                workers=[addr], allow_other_workers=False, priority=1,
+                                key=f"preload-{i}-{tag}", pure=False)
+            for i, addr in enumerate(client.scheduler_info().get("workers", {})) if addr != done_on}
 
 
-def _await_preloads(client, pinned: dict, poll_s: float = 0.5) -> None:
-    """Until each preload has finished (or failed) or its worker is gone: a task pinned to a lost
-    worker would wait for ever."""
-    from dask.distributed import wait
-
-    waiting = dict(pinned)
-    while waiting:
-        try:
-            wait(list(waiting.values()), timeout=poll_s)
-        except TimeoutError:
-            pass
-        alive = set(client.scheduler_info().get("workers", {}))
-        waiting = {a: f for a, f in waiting.items() if f.status == "pending" and a in alive}
-
-
-def _threads(client) -> int:
-    """The cluster's threads now (workers may join or leave a running scheduler)."""
+def _threads(client) -> dict:
+    """The cluster's workers now and their threads (workers may join or leave a running scheduler)."""
     try:
-        return max(1, sum(client.nthreads().values()))
+        return dict(client.nthreads())
     except (OSError, TimeoutError):
-        return 1
+        return {}
 
 
 def run(plan: Plan, store: RunStore, progress: bool = True, log=print) -> Outcome:
@@ -156,12 +141,18 @@ def run(plan: Plan, store: RunStore, progress: bool = True, log=print) -> Outcom
             by_graph.setdefault((spec.scenario, spec.graph), []).append(spec)
         graph_of = {f.key: g for g, f in prepares.items()}
         futures: dict = {}
-        preloads: list = []
+        preloads: dict = {}                    # worker -> its preload (all of them, for the outcome)
+        loading: dict = {}                     # worker -> its preload, while it runs: that worker is busy
+        preload_of: dict = {}                  # preload key -> worker
         ready: list = []                       # runs whose graph is prepared, not yet submitted
         pending = as_completed(list(prepares.values()))
+        prepared = 0
 
         def top_up() -> None:
-            free = _threads(client) - len(futures)
+            threads = _threads(client)
+            for addr in [a for a in loading if a not in threads]:      # a preload's worker is gone
+                del loading[addr]
+            free = max(1, sum(threads.values())) - len(futures) - len(loading)
             while ready and free > 0:
                 spec = ready.pop(0)
                 fut = client.submit(flights.fly, spec, key=f"run-{spec.key}-{tag}", pure=False)
@@ -177,11 +168,20 @@ def run(plan: Plan, store: RunStore, progress: bool = True, log=print) -> Outcom
         bar.set_postfix_str(f"{ok} ok")
         try:
             for fut in pending:
+                if fut.key in preload_of:                 # a worker has loaded (or failed to): free now
+                    loading.pop(preload_of[fut.key], None)
+                    top_up()
+                    continue
                 if fut.key in graph_of:
+                    prepared += 1
                     graph_specs = by_graph[graph_of[fut.key]]
                     if fut.status == "finished":
                         if fut.key == first.key:
                             preloads = _preload(client, todo[0], fut.result()["worker"], tag)
+                            loading = dict(preloads)
+                            preload_of.update({f.key: a for a, f in preloads.items()})
+                            for f in preloads.values():
+                                pending.add(f)
                         ready = sorted(ready + graph_specs, key=lambda sp: order[sp.key])
                         top_up()
                         continue
@@ -192,6 +192,8 @@ def run(plan: Plan, store: RunStore, progress: bool = True, log=print) -> Outcom
                         bar.write(f"sm2p campaign: run {spec.key} raised {msg} (left for the next start)",
                                   file=sys.stderr)
                         bar.update(1)
+                    if prepared == len(prepares) and not futures and not ready:
+                        break
                     continue
                 spec = futures.pop(fut.key)
                 if fut.status == "finished":
@@ -209,9 +211,11 @@ def run(plan: Plan, store: RunStore, progress: bool = True, log=print) -> Outcom
                 bar.set_postfix_str(f"{ok} ok")
                 fut.release()
                 top_up()
+                if prepared == len(prepares) and not futures and not ready:
+                    break        # every run is in: a preload pinned to a lost worker is not waited for
         finally:
             bar.close()
-        for f in [*prepares.values(), *preloads]:
+        for f in [*prepares.values(), *preloads.values()]:
             if f.status == "finished":
                 out.prepared.append(f.result())
         out.runs_s = time.perf_counter() - t0 - out.cluster_s
