@@ -17,7 +17,7 @@ import numpy as np
 from numba import njit
 
 from planners.heli.guide import discounted_value, nearest_site, steps_to_go_one
-from planners.heli.steering import LAND, over_zone, steer_one, surface_at
+from planners.heli.steering import LAND, over_zone, steer_one, surface_at, zone_shield
 from scenarios.collision import terrain_clearance_kernel
 from scenarios.helicopter import eq2_step
 from scenarios.jit import FASTMATH
@@ -220,3 +220,13 @@ def rollout_kernel(states, depth, rates, ctrl_sigma, rng, Q, W, L, G, P, out_val
             k = alive[j]
             out_values[k] += weight[k] * value_to_go(cur[k, 0], cur[k, 1], cur[k, 2], cur[k, 3], Q, G)
     return steps
+
+
+@njit(cache=True, nogil=True)
+def shield_refusals(states, action, W, P, out):
+    """out[k]: would steering.zone_shield refuse `action` (an Action value) at row k -- fly the
+    aircraft where it could no longer stop clear of an active no-fly zone, and closer to it?"""
+    circ, verts, offs, lims, boxes = W[11], W[12], W[13], W[14], W[15]
+    for k in range(states.shape[0]):
+        out[k] = zone_shield(action, states[k, 0], states[k, 1], states[k, 2], states[k, 3], states[k, 4],
+                             circ, verts, offs, lims, boxes, P) != action

@@ -31,6 +31,7 @@ from planners.abt import ABTConfig, ABTPlanner, Budget
 from planners.heli.abt_backup import MaxBackupABTPlanner
 from planners.heli.kernels import NUM_MANOEUVRES
 from planners.belief import SIRBelief, UpdateInfo
+from scenarios.helicopter import Action
 
 
 def default_abt_config() -> ABTConfig:
@@ -62,6 +63,13 @@ class OnlineConfig:
     # a manoeuvre it finds clearly better.
     landing_prefer_controller_margin: float = 0.05
     land_check_particles: int = 300   # landing problem: particles for the unbiased "go on" estimate
+    # The advice itself goes through the rollouts' no-fly-zone shield (steering.zone_shield): a
+    # manoeuvre that the shield refuses at more than this weighted fraction of the belief's particles
+    # (it would fly where braking could no longer stop clear of an active zone) is replaced by the
+    # best-valued one it accepts, decelerate at worst. ABT's argmax alone entered a zone that braking
+    # could still have avoided (real mesh, scenario 2, 1 of 21 runs). None: off.
+    advice_shield_max_refused: float | None = 0.1
+    advice_shield_particles: int = 200   # every k-th particle of the filter, k = N // this
     # The observation can fall where few of the step's episodes went (the pilot flew another action,
     # a surprise): the new root then holds a few dozen visits and the next advice would be argmax
     # over noise exactly when the aircraft is somewhere unexpected (a pilot-deviation flight: 16 visits
@@ -125,6 +133,7 @@ class OnlinePlanner:
         self.abt = cls(problem, abt_config, rng=self.rng,
                        root_particles=belief.sample(self.config.root_particles, self.rng))
         self.last_land_value = float("nan")  # Q(b, land) at the last decision of the landing problem
+        self.shield_overrides = 0           # advice the no-fly-zone shield changed (_shielded)
         self._threads: list[threading.Thread] = []
         self._stop = threading.Event()
         # The workers wait for this before working: started one after the other, the second would
@@ -176,7 +185,28 @@ class OnlinePlanner:
             self.last_land_value = self._refusable_land_value(q, counts, q_best)
             if self.last_land_value >= q_best:
                 return self.problem.land_index
-        return best
+        return self._shielded(best)
+
+    def _shielded(self, best: int) -> int:
+        """`best`, or the best-valued manoeuvre the no-fly-zone shield accepts at all but
+        `advice_shield_max_refused` of the belief (decelerate, which it always accepts, at worst)."""
+        limit = self.config.advice_shield_max_refused
+        zones = getattr(self.problem, "has_active_zones", None)
+        if limit is None or zones is None or best >= self.problem.num_actions or not zones():
+            return best
+        stride = max(1, self.belief.particles.shape[0] // self.config.advice_shield_particles)
+        states = self.belief.particles[::stride]
+        w = self.belief.weights[::stride]
+        w = w / w.sum()
+        q, counts = self.abt.action_values()
+        tried = np.flatnonzero(counts[:self.problem.num_actions] > 0)
+        for a in [best] + [int(i) for i in tried[np.argsort(-q[tried], kind="stable")] if i != best]:
+            if float(w @ self.problem.shield_refused(states, a)) <= limit:
+                if a != best:
+                    self.shield_overrides += 1
+                return a
+        self.shield_overrides += 1
+        return self.problem.action_index(int(Action.DECELERATE))
 
     def _refusable_land_value(self, q: np.ndarray, counts: np.ndarray, q_best: float) -> float:
         """Q(b, land) with the model's pilot: the land flown w.p. 1 - p, else one of the six manoeuvres

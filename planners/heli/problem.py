@@ -33,7 +33,7 @@ from planners.heli.kernels import (OUTCOME_NAMES, Q_CAN_LAND, Q_CAPTURE, Q_CEILI
                                    Q_GOAL, Q_GOAL_E, Q_GOAL_H, Q_GOAL_N, Q_GOAL_ON, Q_GOAL_R, Q_LAND_AGL, Q_LAND_FAIL,
                                    Q_LAND_OK, Q_LAND_SPEED, Q_MAP_E, Q_MAP_HALF, Q_MAP_N, Q_METRIC_3D, Q_PILOT_DEV,
                                    Q_RADIUS, Q_STEP, Q_TAIL, Q_TURN_STEP, Q_VMAX, hit_codes, policy_kernel,
-                                   rollout_kernel, step_kernel)
+                                   rollout_kernel, shield_refusals, step_kernel)
 from planners.pomdp.problem import StepResult
 from scenarios.helicopter import ALT, NAVIGATION_ACTIONS, OBS_DIM, STATE_DIM, Action
 from scenarios.no_fly import NoFlyZone, ZoneSet
@@ -282,6 +282,20 @@ class HeliPOMDP:
         states = np.ascontiguousarray(states, dtype=np.float64)
         out = np.empty(states.shape[0], dtype=np.int64)
         policy_kernel(states, self._Q, self._W, self._L, self._G, self._P, out)
+        return out
+
+    def has_active_zones(self) -> bool:
+        self._check_zones()
+        circ, offs = self._W[11], self._W[13]
+        return circ.shape[0] + offs.shape[0] - 1 > 0
+
+    def shield_refused(self, states: np.ndarray, index: int) -> np.ndarray:
+        """Per state, whether the no-fly-zone shield of the rollouts (steering.zone_shield) refuses
+        the action of ABT index `index` there (land and decelerate: never)."""
+        self._check_zones()
+        states = np.ascontiguousarray(states, dtype=np.float64)
+        out = np.zeros(states.shape[0], dtype=np.bool_)
+        shield_refusals(states, int(self.action_ids[index]), self._W, self._P, out)
         return out
 
     def rollout_policy(self, states: np.ndarray, rng: np.random.Generator) -> np.ndarray:
