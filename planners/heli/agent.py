@@ -98,6 +98,18 @@ class MissionAgent:
         # decision tops up a thin root first); None when there is no tree to decide from.
         self._next_index: int | None = None
         self._doomed: list[bool] = []        # recent steps: did following the route's steering crash?
+        self._shielded_before = 0            # advice the no-fly-zone shield changed, in planners closed
+
+    @property
+    def shield_overrides(self) -> int:
+        """Advice the no-fly-zone shield changed in this mission (OnlinePlanner._shielded)."""
+        return self._shielded_before + (self.planner.shield_overrides if self.planner is not None else 0)
+
+    def _drop_planner(self) -> None:
+        if self.planner is not None:
+            self._shielded_before += self.planner.shield_overrides
+            self.planner.close()
+        self.planner = None
 
     # ----- the POMDP of a mission action -----------------------------------------------------
     def _planner_for(self, action) -> tuple[OnlinePlanner, bool]:
@@ -109,8 +121,7 @@ class MissionAgent:
             if self.planner.problem.table is not table:
                 self.planner.problem.set_table(table)
             return self.planner, False
-        if self.planner is not None:
-            self.planner.close()
+        self._drop_planner()
         mean = self.belief.mean()
         problem = HeliPOMDP(self.world, table, landing_zone_id=action.zone_id if landing else None,
                             goal_active=self.status.goal_conditions and not landing,
@@ -123,9 +134,8 @@ class MissionAgent:
 
     def reset_planner(self) -> None:
         """Forget the tree (the world changed in a way repair does not cover, e.g. a zone removed)."""
-        if self.planner is not None:
-            self.planner.close()
-        self.planner, self._planner_key, self._next_index = None, None, None
+        self._drop_planner()
+        self._planner_key, self._next_index = None, None
 
     # ----- one step ----------------------------------------------------------------------------
     def decide(self, changed: bool = False, zones=(), truth: np.ndarray | None = None) -> Decision:

@@ -324,7 +324,10 @@ class MissionRun:
 
     def _guide_events(self) -> list[str]:
         reads = getattr(self.guide, "route_reads", None)
-        return [f"route read from the policy: {reads}"] if reads else []
+        out = [f"route read from the policy: {reads}"] if reads else []
+        if self.agent.shield_overrides:
+            out.append(f"advice changed by the no-fly-zone shield: {self.agent.shield_overrides}")
+        return out
 
     def _report_fields(self, approach: ApproachClock) -> dict:
         o, g = self.options, self.guide
