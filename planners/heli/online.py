@@ -66,8 +66,9 @@ class OnlineConfig:
     # The advice itself goes through the rollouts' no-fly-zone shield (steering.zone_shield): a
     # manoeuvre that the shield refuses at more than this weighted fraction of the belief's particles
     # (it would fly where braking could no longer stop clear of an active zone) is replaced by the
-    # best-valued one it accepts, decelerate at worst. ABT's argmax alone entered a zone that braking
-    # could still have avoided (real mesh, scenario 2, 1 of 21 runs). None: off.
+    # best-valued one it accepts, decelerate at worst: the rollouts' shield keeps only ABT's estimates
+    # out of the zones, and its argmax alone could still enter one that braking would have avoided
+    # (README, "The same shield on the advice"). None: off.
     advice_shield_max_refused: float | None = 0.1
     advice_shield_particles: int = 200   # every k-th particle of the filter, k = N // this
     # The observation can fall where few of the step's episodes went (the pilot flew another action,
