@@ -74,6 +74,48 @@ def _register_bench_pomdp(bench) -> None:
     p.set_defaults(func=run_bench_pomdp)
 
 
+def run_bench_landing_bound(args) -> int:
+    from planners.heli.landing_bound import LandingBoundConfig, landing_bound
+    from scenarios.errors import UserError
+    from scenarios.world import load_world
+
+    world = load_world(args.scenario, terrain=args.terrain)
+    victims = world.scenario.victims
+    if not 1 <= args.victim <= len(victims):
+        raise UserError(f"--victim must be 1..{len(victims)} for scenario {args.scenario}, got {args.victim}")
+    v = victims[args.victim - 1]
+    zone = world.landing_zones.zone_for(*world.site_to_local(v.lat, v.lon))
+    config = LandingBoundConfig(draws=args.draws, seed=args.seed)
+    for record in landing_bound(world.model, zone, args.p_star or (0.97, 0.985, 0.99), config):
+        print(json.dumps({"bench": "landing-bound", "scenario": args.scenario, "victim": v.name, "zone": int(zone.id),
+                          "zone_inscribed_radius_m": round(float(zone.inscribed_radius_m), 2), **record}), flush=True)
+    return 0
+
+
+def _probability(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not 0.0 < value < 1.0:
+        raise argparse.ArgumentTypeError(f"must be in (0, 1), got {value}")
+    return value
+
+
+def _register_bench_landing_bound(bench) -> None:
+    p = bench.add_parser("landing-bound", help="what a victim's landing zone allows under the model's noise: an "
+                                                "idealised landing (planners/heli/landing_bound.py)")
+    p.add_argument("--scenario", required=True, metavar="N", help="1, 2, 3 or a path to a scenario .toml file")
+    p.add_argument("--victim", type=_positive_int(), default=1, metavar="K",
+                   help="the scenario's K-th victim (default 1)")
+    p.add_argument("--p-star", type=_probability, action="append", metavar="P",
+                   help="land when P(over the zone) >= P (repeat; default 0.97, 0.985, 0.99): one JSON line each")
+    p.add_argument("--draws", type=_positive_int(), default=4000, help="stops simulated per heading (default 4000)")
+    p.add_argument("--seed", type=int, default=1, help="seed of the draws (default 1)")
+    p.add_argument("--terrain", metavar="FILE", help="terrain file (default: the scenario's)")
+    p.set_defaults(func=run_bench_landing_bound)
+
+
 def _planner_list(text: str) -> tuple[str, ...]:
     names = tuple(n.strip() for n in text.split(",") if n.strip())
     bad = [n for n in names if n not in ("abt", "pomcp")]
@@ -99,3 +141,4 @@ def register(subparsers, bench) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the true states and planners (default 0)")
     p.set_defaults(func=run_bench_abt)
     _register_bench_pomdp(bench)
+    _register_bench_landing_bound(bench)
