@@ -4,24 +4,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from planners.cli_types import non_negative_int, positive_int
-
-
-def _positive_int():
-    return positive_int
-
-
-
-def _positive_float():
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-        if not value > 0:
-            raise argparse.ArgumentTypeError(f"must be > 0, got {value}")
-        return value
-    return parse
+from planners.cli_types import non_negative_int, positive_float, positive_int, probability
 
 
 def run_bench_abt(args) -> int:
@@ -55,18 +38,18 @@ def _register_bench_pomdp(bench) -> None:
     p = bench.add_parser("pomdp", help="ABT (and pomdp-py POMCP) on RockSample(7,8), RockSample(11,11), Tag")
     p.add_argument("--problem", action="append", choices=sorted(PROBLEMS), required=True,
                    help="problem to run (repeat the flag for several); one JSON line each")
-    p.add_argument("--runs", type=_positive_int(), default=50, help="episodes per planner (default 50)")
-    p.add_argument("--seconds-per-step", type=_positive_float(), default=1.0,
+    p.add_argument("--runs", type=positive_int, default=50, help="episodes per planner (default 50)")
+    p.add_argument("--seconds-per-step", type=positive_float, default=1.0,
                    help="planning time per real step, every planner (default 1.0)")
-    p.add_argument("--max-steps", type=_positive_int(), default=90,
+    p.add_argument("--max-steps", type=positive_int, default=90,
                    help="cap on real steps per episode (default 90)")
     p.add_argument("--seed", type=int, default=0, help="seed of the true start states (default 0)")
-    p.add_argument("--pomcp-runs", type=_positive_int(), default=None,
+    p.add_argument("--pomcp-runs", type=positive_int, default=None,
                    help="POMCP's episodes when fewer than --runs (its RockSample episodes often run to "
                         "--max-steps, so they are the long ones; default: --runs)")
     p.add_argument("--first-run", type=non_negative_int, default=0,
                    help="run only runs k >= this (default 0): splits one bench over several starts")
-    p.add_argument("--workers", type=_positive_int(), default=2, help="worker processes (default 2)")
+    p.add_argument("--workers", type=positive_int, default=2, help="worker processes (default 2)")
     p.add_argument("--planners", type=_planner_list, default=("abt", "pomcp"),
                    help="comma-separated planners among abt,pomcp (default abt,pomcp)")
     p.add_argument("--out", default=None,
@@ -92,25 +75,15 @@ def run_bench_landing_bound(args) -> int:
     return 0
 
 
-def _probability(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not 0.0 < value < 1.0:
-        raise argparse.ArgumentTypeError(f"must be in (0, 1), got {value}")
-    return value
-
-
 def _register_bench_landing_bound(bench) -> None:
     p = bench.add_parser("landing-bound", help="what a victim's landing zone allows under the model's noise: an "
                                                 "idealised landing (planners/heli/landing_bound.py)")
     p.add_argument("--scenario", required=True, metavar="N", help="1, 2, 3 or a path to a scenario .toml file")
-    p.add_argument("--victim", type=_positive_int(), default=1, metavar="K",
+    p.add_argument("--victim", type=positive_int, default=1, metavar="K",
                    help="the scenario's K-th victim (default 1)")
-    p.add_argument("--p-star", type=_probability, action="append", metavar="P",
+    p.add_argument("--p-star", type=probability, action="append", metavar="P",
                    help="land when P(over the zone) >= P (repeat; default 0.97, 0.985, 0.99): one JSON line each")
-    p.add_argument("--draws", type=_positive_int(), default=4000, help="stops simulated per heading (default 4000)")
+    p.add_argument("--draws", type=positive_int, default=4000, help="stops simulated per heading (default 4000)")
     p.add_argument("--seed", type=int, default=1, help="seed of the draws (default 1)")
     p.add_argument("--terrain", metavar="FILE", help="terrain file (default: the scenario's)")
     p.set_defaults(func=run_bench_landing_bound)
@@ -130,13 +103,13 @@ def register(subparsers, bench) -> None:
     register_roadmap(subparsers, bench)  # `sm2p roadmap build|check` and `sm2p bench mission`
     from planners.heli.cli import register as register_plan
 
-    register_plan(subparsers, _positive_int(), _positive_float())  # `sm2p plan`
+    register_plan(subparsers, positive_int, positive_float)  # `sm2p plan`
     p = bench.add_parser("abt", help="ABT vs pomdp-py POMCP on RockSample(7,8): model steps/s and returns")
-    p.add_argument("--runs", type=_positive_int(), default=2,
+    p.add_argument("--runs", type=positive_int, default=2,
                    help="RockSample episodes per planner (default 2)")
-    p.add_argument("--seconds-per-step", type=_positive_float(), default=1.0,
+    p.add_argument("--seconds-per-step", type=positive_float, default=1.0,
                    help="planning time per real step for both planners (default 1.0)")
-    p.add_argument("--max-steps", type=_positive_int(), default=50,
+    p.add_argument("--max-steps", type=positive_int, default=50,
                    help="cap on real steps per episode (default 50)")
     p.add_argument("--seed", type=int, default=0, help="seed of the true states and planners (default 0)")
     p.set_defaults(func=run_bench_abt)
