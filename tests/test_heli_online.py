@@ -170,9 +170,9 @@ def test_in_the_landing_problem_the_controllers_manoeuvre_is_kept_within_the_mar
 
 
 def test_a_worker_that_cannot_start_leaves_the_planner_as_before_begin(setup, monkeypatch):
-    """begin() starts two workers that wait for each other to have started: when the second cannot
-    start (here: Thread.start raises, as at the thread limit), begin() raises, the first worker
-    returns without propagating the belief, and the planner can begin again."""
+    """begin() makes its two workers before giving either a job: when the second cannot start (here:
+    Thread.start raises, as at the thread limit), begin() raises, the first worker stays parked
+    without propagating the belief, and the planner can begin again."""
     import threading
 
     world, guide = setup
@@ -195,3 +195,98 @@ def test_a_worker_that_cannot_start_leaves_the_planner_as_before_begin(setup, mo
     planner.begin(a, Budget(episodes=64))            # not "begin() called twice"
     timing = planner.end(world.model.observe(world.start_state[None, :], np.random.default_rng(6))[0])
     assert timing.episodes >= 64 and planner.steps_propagated == 1
+
+
+def _step(planner, world, action, budget=Budget(episodes=32)):
+    planner.begin(action, budget)
+    return planner.end(world.model.observe(world.start_state[None, :], np.random.default_rng(6))[0])
+
+
+def test_the_workers_stay_parked_between_steps_and_end_with_close(setup):
+    """Two steps run on the same two threads (one for the belief, one for the policy); close() ends them."""
+    import threading
+
+    world, guide = setup
+    seen: list[tuple[str, int]] = []
+    planner = make_planner(world, guide, config=OnlineConfig(
+        worker_hook=lambda thread: seen.append((thread, threading.get_ident()))))
+    a = planner.plan(Budget(episodes=64))
+    _step(planner, world, a)
+    _step(planner, world, planner.best_action())
+    assert sorted(t for t, _ in seen) == ["belief", "belief", "policy", "policy"]
+    idents = {t: {i for tt, i in seen if tt == t} for t in ("belief", "policy")}
+    assert len(idents["belief"]) == 1 and len(idents["policy"]) == 1   # the same thread both steps
+    assert idents["belief"] != idents["policy"]
+    threads = [t for t in threading.enumerate() if t.ident in idents["belief"] | idents["policy"]]
+    assert sorted(t.name for t in threads) == ["abt-improve", "belief-propagate"]
+    planner.close()
+    assert not any(t.is_alive() for t in threads)
+    _step(planner, world, planner.best_action())      # after close() a step makes new workers
+    planner.close()
+
+
+def test_a_hung_worker_is_abandoned_and_replaced(setup):
+    """A policy job that does not return in time is reported (WorkerHung), its thread kept in
+    hung_threads; the next step runs on a new thread, and the abandoned one exits once its job returns."""
+    import threading
+
+    from planners.heli.online import PlannerThreadError
+
+    world, guide = setup
+    release, idents = threading.Event(), []
+
+    def hook(thread):
+        if thread == "policy":
+            idents.append(threading.get_ident())
+            if len(idents) == 1:
+                release.wait(30)
+    planner = make_planner(world, guide, config=OnlineConfig(worker_hook=hook, worker_hang_s=0.3))
+    a = planner.plan(Budget(episodes=64))
+    with pytest.raises(PlannerThreadError, match="policy thread: WorkerHung"):
+        _step(planner, world, a)
+    assert [t.ident for t in planner.hung_threads] == idents[:1] and planner.hung_threads[0].is_alive()
+    _step(planner, world, a)
+    assert len(idents) == 2 and idents[1] != idents[0]
+    release.set()
+    planner.hung_threads[0].join(5)
+    assert not planner.hung_threads[0].is_alive()
+    planner.close()
+
+
+def test_a_planner_dropped_without_close_lets_its_workers_go(setup):
+    import gc
+    import threading
+
+    world, guide = setup
+    idents = []
+    planner = make_planner(world, guide, config=OnlineConfig(worker_hook=lambda t: idents.append(threading.get_ident())))
+    _step(planner, world, planner.plan(Budget(episodes=64)))
+    threads = [t for t in threading.enumerate() if t.ident in idents]
+    assert len(threads) == 2 and all(t.is_alive() for t in threads)
+    del planner
+    gc.collect()
+    for t in threads:
+        t.join(5)
+    assert not any(t.is_alive() for t in threads)
+
+
+def test_a_step_worker_runs_one_job_at_a_time():
+    import threading
+
+    from planners.heli.step_workers import StepWorker
+
+    gate, out = threading.Event(), []
+    w = StepWorker("test-worker")
+    w.submit(lambda: (gate.wait(5), out.append(1)))
+    assert w.busy and not w.wait(0.05)
+    with pytest.raises(RuntimeError, match="already running"):
+        w.submit(out.append, 2)
+    gate.set()
+    assert w.wait(5) and out == [1] and not w.busy
+    w.submit(out.append, 3)
+    assert w.wait(5) and out == [1, 3]
+    w.quit()
+    w.thread.join(5)
+    assert not w.thread.is_alive()
+    with pytest.raises(RuntimeError):
+        w.submit(out.append, 4)

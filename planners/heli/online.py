@@ -1,7 +1,8 @@
 """The trajectory planner on line: ABT on one helicopter POMDP plus the SIR belief, in the paper's
 parallel layout ("Parallelization of Belief Update and Policy Computation").
 
-    begin(action)      the action starts executing. Two worker threads start:
+    begin(action)      the action starts executing. Two worker threads (parked between steps,
+                       step_workers.py) get their jobs:
                        - belief thread: the SIR particles are propagated through T(s, a, .)
                          (a numba kernel compiled nogil: it runs without the GIL);
                        - policy thread: ABT keeps sampling episodes from the current root with the
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import threading
 import time
+import weakref
 from dataclasses import dataclass, field, replace
 from typing import Callable
 
@@ -30,6 +32,7 @@ import numpy as np
 from planners.abt import ABTConfig, ABTPlanner, Budget
 from planners.heli.abt_backup import MaxBackupABTPlanner
 from planners.heli.kernels import NUM_MANOEUVRES
+from planners.heli.step_workers import StepWorker, quit_all
 from planners.belief import SIRBelief, UpdateInfo
 from scenarios.helicopter import Action
 
@@ -87,6 +90,9 @@ class OnlineConfig:
     worker_hook: Callable[[str], None] | None = None
 
 
+WORKER_NAMES = ("belief-propagate", "abt-improve")
+
+
 class WorkerHung(TimeoutError):
     """A worker thread that did not stop in time (see OnlineConfig.worker_grace_s)."""
 
@@ -135,11 +141,12 @@ class OnlinePlanner:
                        root_particles=belief.sample(self.config.root_particles, self.rng))
         self.last_land_value = float("nan")  # Q(b, land) at the last decision of the landing problem
         self.shield_overrides = 0           # advice the no-fly-zone shield changed (_shielded)
-        self._threads: list[threading.Thread] = []
+        # The belief and policy workers (step_workers.py), made at the first begin() and kept parked
+        # between steps; a slot is None until then and after its worker hung or close().
+        self._workers: list[StepWorker | None] = [None, None]
+        weakref.finalize(self, quit_all, self._workers)
+        self._running = False
         self._stop = threading.Event()
-        # The workers wait for this before working: started one after the other, the second would
-        # wait for the GIL the first holds while it works (up to the 5 ms switch interval a step).
-        self._go = threading.Event()
         self._action: int | None = None
         self._timing = StepTiming()
         # Planned at decision time (plan(), a few batches for an untried action) since the last begin():
@@ -244,10 +251,11 @@ class OnlinePlanner:
     # ----- the parallel step -----------------------------------------------------------------
     def begin(self, action: int, budget: Budget) -> None:
         """`action` (ABT index) starts executing: propagate the belief and improve below it."""
-        if self._threads:
+        if self._running:
             raise RuntimeError("begin() called twice without end()")
         if action >= self.abt.problem.num_actions:
             raise ValueError("begin(): land is terminal, there is nothing to plan below it")
+        belief_worker, policy_worker = self._ensure_workers()   # may raise: nothing has changed yet
         self._action = int(action)
         self._stop.clear()
         self._timing = StepTiming()
@@ -256,33 +264,20 @@ class OnlinePlanner:
         self.steps_propagated = 0
         self._budget, self._began = budget, time.monotonic()
         env_action = int(self.problem.action_ids[self._action])
-        # Daemon threads: a hung worker is abandoned (_join_workers) and must not keep the process alive.
-        belief_thread = threading.Thread(target=self._guarded, args=("belief", self._propagate, env_action),
-                                         name="belief-propagate", daemon=True)
-        policy_thread = threading.Thread(target=self._guarded, args=("policy", self._improve, self._action, budget),
-                                         name="abt-improve", daemon=True)
-        self._go.clear()
-        self._threads = []
-        try:
-            for t in (belief_thread, policy_thread):
-                t.start()
-                self._threads.append(t)
-        except BaseException:
-            # A worker that did start returns without working; the planner is left as before begin().
-            self._stop.set()
-            self._go.set()
-            for t in self._threads:
-                t.join(self.config.worker_grace_s)
-            self._threads, self._action = [], None
-            raise
-        self._go.set()
+        self._running = True
+        belief_worker.submit(self._guarded, "belief", self._propagate, env_action)
+        policy_worker.submit(self._guarded, "policy", self._improve, self._action, budget)
+
+    def _ensure_workers(self) -> list[StepWorker]:
+        """The two workers, made where a slot is empty (the first step, after a hang or close())."""
+        for slot, name in enumerate(WORKER_NAMES):
+            if self._workers[slot] is None:
+                self._workers[slot] = StepWorker(name)
+        return list(self._workers)
 
     def _guarded(self, thread: str, work, *args) -> None:
-        """A worker thread's body: an exception is kept for the decision loop (and stops the other
-        worker early) instead of dying with the thread."""
-        self._go.wait()
-        if self._stop.is_set():
-            return                       # its partner never started (begin() raised)
+        """A worker's job: an exception is kept for the decision loop (and stops the other worker
+        early) instead of dying with the thread."""
         try:
             if self.config.worker_hook is not None:
                 self.config.worker_hook(thread)
@@ -292,8 +287,9 @@ class OnlinePlanner:
             self._stop.set()
 
     def _join_workers(self, stopping: bool) -> None:
-        """Join the workers, each at most until it should have stopped plus `worker_grace_s`; one still
-        running has hung: it is abandoned (kept in `hung_threads`) and reported as its thread's error."""
+        """Wait for the workers' jobs, each at most until it should have stopped plus `worker_grace_s`;
+        one still running has hung: its worker is abandoned (its thread kept in `hung_threads`, a
+        new worker made for the next step) and reported as its thread's error."""
         c, now = self.config, time.monotonic()
         if stopping:
             deadline = now + c.worker_grace_s
@@ -302,15 +298,18 @@ class OnlinePlanner:
             deadline = max(self._began + self._budget.seconds, now) + 4.0 * c.worker_grace_s
         else:
             deadline = now + c.worker_hang_s
-        for t, thread in zip(self._threads, ("belief", "policy")):
-            t.join(max(0.0, deadline - time.monotonic()))
-            if t.is_alive():
-                self._stop.set()
-                self.hung_threads.append(t)
-                late = time.monotonic() - self._began
-                self._errors.append(PlannerThreadError(thread, WorkerHung(f"still running {late:.1f} s after "
-                                                                          f"its action began")))
-        self._threads = []
+        for slot, thread in enumerate(("belief", "policy")):
+            worker = self._workers[slot]
+            if worker is None or worker.wait(max(0.0, deadline - time.monotonic())):
+                continue
+            self._stop.set()
+            worker.quit()
+            self.hung_threads.append(worker.thread)
+            self._workers[slot] = None
+            late = time.monotonic() - self._began
+            self._errors.append(PlannerThreadError(thread, WorkerHung(f"still running {late:.1f} s after "
+                                                                      f"its action began")))
+        self._running = False
 
     def _raise_thread_errors(self) -> None:
         if self._errors:
@@ -350,7 +349,7 @@ class OnlinePlanner:
         stop_now=False lets the policy thread use its whole budget (the simulated closed loop, where
         the action 'executes' for the budget); True interrupts it (real time: the observation is the
         end of the action)."""
-        if not self._threads:
+        if not self._running:
             raise RuntimeError("end() without begin()")
         if stop_now:
             self._stop.set()
@@ -431,6 +430,11 @@ class OnlinePlanner:
         return self.steps_propagated
 
     def close(self) -> None:
-        if self._threads:
+        """Stop the step in flight and the workers (a later begin() makes new ones)."""
+        if self._running:
             self._stop.set()
             self._join_workers(stopping=True)
+        parked = [w for w in self._workers if w is not None]
+        quit_all(self._workers)
+        for w in parked:    # parked: they exit at once; joined so that the process is left single-threaded
+            w.thread.join(self.config.worker_grace_s)
