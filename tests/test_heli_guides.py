@@ -224,3 +224,24 @@ def test_the_victim_choice_is_read_from_a_policy_that_knows_the_announced_victim
     finally:
         release.set()
         guide.close()
+
+
+def test_the_route_objective_is_kept_only_for_the_same_policy_and_state(world):
+    """The last objective is reused for the same policy snapshot and state id, and equals a fresh
+    reading; another state, or a newer policy, is read again."""
+    status = MissionStatus(capacity=1, known={0})
+    guide = RoadmapGuide(world, hand_made_roadmap(world), status)
+    start = np.repeat(world.start_state[None, :], 50, axis=0)
+    at_victim = np.repeat(np.array([[*guide.positions[2], 0.0, 0.0, 90.0, 800.0]]), 20, axis=0)
+    s_start, s_victim = guide.mission_state(start), guide.mission_state(at_victim)
+    first = guide.objective(s_start)
+    assert guide.objective(s_start) is first and first == guide._objective_of(s_start)
+    assert first.to_objective == (0, 1, 2) and first.victim == 0
+    at = guide.objective(s_victim)
+    assert at is not first and at == guide._objective_of(s_victim) and at.to_objective == (2,)
+    zone = NoFlyZone("cut", centre=(float(guide.positions[3, 0]), float(guide.positions[3, 1])), radius=300.0)
+    guide.on_zones([zone], at_victim)
+    guide._take_newest()
+    newer = guide.objective(s_victim)               # the same state, a newer policy: read again
+    assert newer is not at and newer.end == "give-up" and at.end == "goal"
+    guide.close()

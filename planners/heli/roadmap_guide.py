@@ -93,6 +93,7 @@ class RoadmapGuide:
         self._routes: dict[int, Route] = {}
         self._route_serial = 0
         self.route_reads: dict[str, int] = {}   # why the route was read from the policy, counted
+        self._objective_memo: tuple | None = None   # (snapshot, state id, RouteObjective) of the last query
         # The mission planner beside the decision loop (SPEC 9): events go to it, it publishes
         # versioned policies; a step keeps the snapshot it started with. synchronous=True replans in
         # the caller's thread (reproducible runs: a fixed number of episodes a step).
@@ -135,7 +136,17 @@ class RoadmapGuide:
 
     def objective(self, state) -> RouteObjective:
         """The route the policy implies from `state`: the vertices to its first pick-up (or to the
-        hospital), and on from the victim to the hospital."""
+        hospital), and on from the victim to the hospital. A function of the policy snapshot and the
+        state's id only, so the last one is kept (the state id changes every few steps)."""
+        sid = self.snapshot.problem.encode(state)
+        memo = self._objective_memo
+        if memo is not None and memo[0] is self.snapshot and memo[1] == sid:
+            return memo[2]
+        objective = self._objective_of(state)
+        self._objective_memo = (self.snapshot, sid, objective)
+        return objective
+
+    def _objective_of(self, state) -> RouteObjective:
         from planners.ssp.queries import policy_path
 
         policy = self.snapshot.policy
