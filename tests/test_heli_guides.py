@@ -245,3 +245,38 @@ def test_the_route_objective_is_kept_only_for_the_same_policy_and_state(world):
     newer = guide.objective(s_victim)               # the same state, a newer policy: read again
     assert newer is not at and newer.end == "give-up" and at.end == "goal"
     guide.close()
+
+
+@pytest.mark.parametrize("metric_3d", [False, True])
+def test_a_beliefs_region_on_a_leg_table_is_the_brute_force_count(metric_3d):
+    """belief_region's "mass" rule (the site nearest to most particles, ties to the lowest index),
+    pruned to the sites near the cloud, against counting every particle's nearest site by numpy."""
+    from planners.heli.guide import belief_region
+
+    rng = np.random.default_rng(21)
+    sites = np.column_stack([np.arange(0.0, 6000.0, 40.0), 0.3 * np.arange(0.0, 6000.0, 40.0),
+                             400.0 + 50.0 * np.sin(np.arange(150) / 9.0)])
+    sites = np.concatenate([sites, [[3000.0, 900.0, 420.0]]])
+    def brute(p):
+        d2 = (sites[None, :, 0] - p[:, None, 0]) ** 2 + (sites[None, :, 1] - p[:, None, 1]) ** 2
+        if metric_3d:
+            d2 = d2 + (sites[None, :, 2] - p[:, None, 2]) ** 2
+        return int(np.argmax(np.bincount(np.argmin(d2, axis=1), minlength=len(sites))))
+    answers = set()
+    for centre, spread in [((2000.0, 600.0, 400.0), 15.0), ((2020.0, 606.0, 400.0), 25.0),
+                           ((3000.0, 900.0, 420.0), 30.0), ((3000.0, 0.0, 800.0), 2500.0)]:
+        for _ in range(4):
+            cloud = np.zeros((2000, 7))
+            cloud[:, :3] = np.asarray(centre) + rng.normal(0.0, spread, size=(2000, 3))
+            got = belief_region(sites, metric_3d, cloud, "mass")
+            assert got == brute(cloud)
+            answers.add(got)
+    assert len(answers) >= 4
+    tie = np.zeros((4, 7))
+    tie[:, :3] = [[20.0, 6.0, 400.0], [20.0, 6.0, 400.0], [0.0, 0.0, 400.0], [0.0, 0.0, 400.0]]
+    tie[2:, 2] = sites[0, 2]
+    tie[:2, 2] = sites[1, 2] if metric_3d else 400.0
+    tie[:2, :2] = sites[1, :2]
+    assert belief_region(sites, metric_3d, tie, "mass") == 0          # two and two: the lower index
+    nan = np.full((50, 7), np.nan)
+    assert belief_region(sites, metric_3d, nan, "mass") == brute(nan) == 0

@@ -108,6 +108,51 @@ def regions_kernel(sites, metric_3d, points, out):
         out[k] = nearest_site(sites, metric_3d, points[k, 0], points[k, 1], points[k, 2])[0]
 
 
+@njit(cache=True)
+def mass_region_kernel(sites, metric_3d, points) -> int:
+    """The site whose region holds most of `points` (ties: the lowest index), as counting
+    regions_kernel's answers would give, but each point is compared only with the sites that can be
+    nearest to a point of the cloud: within d + 2r of its centre (d: the centre's nearest site, r: the
+    cloud's radius, in the table's metric). A leg's table has hundreds of sites; a belief's cloud
+    reaches a few."""
+    n = points.shape[0]
+    c0 = c1 = c2 = 0.0
+    for k in range(n):
+        c0 += points[k, 0]
+        c1 += points[k, 1]
+        c2 += points[k, 2]
+    c0, c1, c2 = c0 / n, c1 / n, c2 / n
+    candidates = np.arange(sites.shape[0])
+    if np.isfinite(c0) and np.isfinite(c1) and np.isfinite(c2):
+        r2 = 0.0
+        for k in range(n):
+            d2 = (points[k, 0] - c0) ** 2 + (points[k, 1] - c1) ** 2
+            if metric_3d:
+                d2 += (points[k, 2] - c2) ** 2
+            r2 = max(r2, d2)
+        _, d = nearest_site(sites, metric_3d, c0, c1, c2)
+        reach = d + 2.0 * np.sqrt(r2) + 1e-6
+        close = np.zeros(sites.shape[0], dtype=np.bool_)
+        for i in range(sites.shape[0]):
+            d2 = (sites[i, 0] - c0) ** 2 + (sites[i, 1] - c1) ** 2
+            if metric_3d:
+                d2 += (sites[i, 2] - c2) ** 2
+            close[i] = np.sqrt(d2) <= reach
+        candidates = np.flatnonzero(close)
+    counts = np.zeros(candidates.shape[0], dtype=np.int64)
+    for k in range(n):
+        best, best_j = np.inf, 0
+        for j in range(candidates.shape[0]):
+            i = candidates[j]
+            d2 = (sites[i, 0] - points[k, 0]) ** 2 + (sites[i, 1] - points[k, 1]) ** 2
+            if metric_3d:
+                d2 += (sites[i, 2] - points[k, 2]) ** 2
+            if d2 < best:
+                best, best_j = d2, j
+        counts[best_j] += 1
+    return candidates[int(np.argmax(counts))]
+
+
 @njit(cache=True, inline="always")
 def turn_steps(n, e, yaw, tn, te, turn_step):
     """Steps of turning toward (tn, te) beyond the first (which is flown while moving on)."""
@@ -212,6 +257,4 @@ def belief_region(table_sites: np.ndarray, metric_3d: bool, particles: np.ndarra
         return int(out[0])
     if mode != "mass":
         raise ValueError(f"region mode must be 'mean' or 'mass', got {mode!r}")
-    out = np.empty(particles.shape[0], dtype=np.int64)
-    regions_kernel(table_sites, metric_3d, np.ascontiguousarray(particles[:, :3]), out)
-    return int(np.argmax(np.bincount(out, minlength=table_sites.shape[0])))
+    return int(mass_region_kernel(table_sites, metric_3d, np.ascontiguousarray(particles[:, :3])))
