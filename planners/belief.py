@@ -156,6 +156,30 @@ def propagate_deviating_kernel(states, action, others, deviation_prob, rates, si
         eq2_step(states, states, k, alpha, dh, dth, dt, v_max, fuel_burn)
 
 
+@njit(cache=True, nogil=True)
+def shrink_and_jitter_kernel(particles, idx, columns, mean, spread, a, h, noise, v_max, out):
+    """out[i] = particles[idx[i]] with each of `columns` (north, east, alt, yaw, speed) moved to
+    a * x + (1 - a) * mean + h * spread * noise (Liu & West), the yaw taken around mean's yaw first
+    and wrapped after, the speed clipped to [0, v_max]; the other columns copied. One pass instead of
+    a dozen numpy temporaries; the same arithmetic, in the same order (tested bit for bit)."""
+    two_pi = 2.0 * np.pi
+    for i in range(idx.shape[0]):
+        src = idx[i]
+        for c in range(particles.shape[1]):
+            out[i, c] = particles[src, c]
+        for j in range(columns.shape[0]):
+            c = columns[j]
+            x = out[i, c]
+            if j == 3:
+                x = mean[3] + (((x - mean[3]) + np.pi) % two_pi - np.pi)
+            x = (a * x + (1.0 - a) * mean[j]) + (h * spread[j]) * noise[i, j]
+            if j == 3:
+                x = (x + np.pi) % two_pi - np.pi
+            elif j == 4:
+                x = min(max(x, 0.0), v_max)
+            out[i, c] = x
+
+
 class SIRBelief:
     """Particles [N, 7] (scenarios.helicopter columns) with log-weights."""
 
@@ -221,10 +245,11 @@ class SIRBelief:
         resampled = outlier or ess < c.ess_fraction * n
         if resampled:
             idx = self._resample(w, self.rng)
-            mean, spread = self._moments(w)
-            self.particles = self.particles[idx]
             if c.regularize:
-                self._shrink_and_jitter(mean, spread)
+                mean, spread = self._moments(w)
+                self.particles = self._shrunk_and_jittered(idx, mean, spread)
+            else:
+                self.particles = self.particles[idx]
             self.log_weights = np.zeros(n)
             if outlier and c.outlier_reseed_fraction > 0:
                 reseeded = self._reseed(obs, int(round(c.outlier_reseed_fraction * n)))
@@ -242,16 +267,16 @@ class SIRBelief:
         mean = w @ x
         return mean, np.sqrt(np.maximum(w @ (x - mean) ** 2, 0.0))
 
-    def _shrink_and_jitter(self, mean: np.ndarray, spread: np.ndarray) -> None:
-        n = self.particles.shape[0]
+    def _shrunk_and_jittered(self, idx: np.ndarray, mean: np.ndarray, spread: np.ndarray) -> np.ndarray:
+        """The particles `idx`, each regularised column shrunk toward `mean` and jittered by the kernel
+        bandwidth times `spread` (heading around its mean, wrapped; speed clipped to [0, v_max])."""
+        n = idx.shape[0]
         h = (4.0 / (n * (_JITTERED.size + 2))) ** (1.0 / (_JITTERED.size + 4))
-        a = np.sqrt(1.0 - h * h)
-        x = self.particles[:, _JITTERED]
-        x[:, 3] = mean[3] + wrap_angle(x[:, 3] - mean[3])
-        x = a * x + (1.0 - a) * mean + h * spread * self.rng.standard_normal(x.shape)
-        x[:, 3] = wrap_angle(x[:, 3])
-        x[:, 4] = np.clip(x[:, 4], 0.0, self.model.vehicle.v_max)
-        self.particles[:, _JITTERED] = x
+        noise = self.rng.standard_normal((n, _JITTERED.size))
+        out = np.empty((n, self.particles.shape[1]))
+        shrink_and_jitter_kernel(self.particles, idx, _JITTERED, mean, spread, np.sqrt(1.0 - h * h), h, noise,
+                                 self.model.vehicle.v_max, out)
+        return out
 
     def _tempering(self, ll: np.ndarray, min_ess: float) -> float:
         """Largest beta in (0, 1] whose tempered weights keep ESS >= min_ess (bisection)."""

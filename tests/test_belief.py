@@ -226,3 +226,36 @@ def test_regularised_resampling_keeps_the_clouds_mean_and_spread():
     assert np.allclose(got_std, std, rtol=0.1)
     assert len(np.unique(b.particles[:, 0])) == 4000
     assert np.all(b.particles[:, 4] >= 0)
+
+
+def test_the_jitter_kernel_is_numpys_regularisation_bit_for_bit():
+    """Liu & West's shrink-and-jitter of the resampled particles, written as numpy over the columns
+    (the formula the kernel replaced), against the compiled pass: equal to the last bit, headings
+    near +-pi wrapped, speeds clipped at 0 and v_max, the other columns copied."""
+    from planners.belief import _JITTERED, shrink_and_jitter_kernel
+    from scenarios.helicopter import wrap_angle
+
+    rng = np.random.default_rng(31)
+    n, v_max = 3000, MODEL.vehicle.v_max
+    particles = np.column_stack([rng.normal(0, 500, n), rng.normal(0, 500, n), rng.normal(600, 80, n),
+                                 rng.uniform(-np.pi, np.pi, n), rng.uniform(-5.0, v_max + 5.0, n),
+                                 rng.uniform(100, 800, n), rng.uniform(300, 2000, n)])
+    particles[:20, 3] = np.pi - 1e-9
+    idx = rng.integers(0, n, n)
+    mean = np.array([3.0, -2.0, 610.0, 3.1, 30.0])
+    spread = np.array([12.0, 9.0, 4.0, 0.4, 8.0])
+    h = (4.0 / (n * 7)) ** (1.0 / 9)
+    a = np.sqrt(1.0 - h * h)
+    noise = rng.standard_normal((n, 5))
+    expected = particles[idx]
+    x = expected[:, _JITTERED]
+    x[:, 3] = mean[3] + wrap_angle(x[:, 3] - mean[3])
+    x = a * x + (1.0 - a) * mean + h * spread * noise
+    x[:, 3] = wrap_angle(x[:, 3])
+    x[:, 4] = np.clip(x[:, 4], 0.0, v_max)
+    expected[:, _JITTERED] = x
+    got = np.empty_like(expected)
+    shrink_and_jitter_kernel(particles, idx, _JITTERED, mean, spread, a, h, noise, v_max, got)
+    assert np.array_equal(got, expected)
+    assert (got[:, 4] == 0.0).any() and (got[:, 4] == v_max).any()
+    assert np.abs(got[:, 3]).max() <= np.pi and np.array_equal(got[:, 5:], particles[idx, 5:])
