@@ -280,3 +280,4 @@ def test_a_beliefs_region_on_a_leg_table_is_the_brute_force_count(metric_3d):
     assert belief_region(sites, metric_3d, tie, "mass") == 0          # two and two: the lower index
     nan = np.full((50, 7), np.nan)
     assert belief_region(sites, metric_3d, nan, "mass") == brute(nan) == 0
+    assert belief_region(sites, metric_3d, np.zeros((0, 7)), "mass") == 0     # as numpy's argmax of no counts

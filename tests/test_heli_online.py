@@ -290,3 +290,48 @@ def test_a_step_worker_runs_one_job_at_a_time():
     assert not w.thread.is_alive()
     with pytest.raises(RuntimeError):
         w.submit(out.append, 4)
+
+
+def test_a_hung_belief_job_that_wakes_later_leaves_the_filter_alone(setup):
+    """The belief job of an abandoned step, released after the planner went on, returns without
+    propagating the filter the later steps use (its step's stop signal is set)."""
+    import threading
+
+    from planners.heli.online import PlannerThreadError
+
+    world, guide = setup
+    release, calls = threading.Event(), []
+
+    def hook(thread):
+        if thread == "belief":
+            calls.append(1)
+            if len(calls) == 1:
+                release.wait(30)
+    planner = make_planner(world, guide, config=OnlineConfig(worker_hook=hook, worker_hang_s=0.3))
+    a = planner.plan(Budget(episodes=64))
+    with pytest.raises(PlannerThreadError, match="belief thread: WorkerHung"):
+        _step(planner, world, a)
+    _step(planner, world, a)
+    after = planner.belief.particles.copy()
+    release.set()
+    planner.hung_threads[0].join(5)
+    assert not planner.hung_threads[0].is_alive()
+    assert np.array_equal(planner.belief.particles, after)
+    planner.close()
+
+
+def test_a_worker_whose_thread_died_is_replaced_not_waited_for(setup):
+    import time
+
+    world, guide = setup
+    planner = make_planner(world, guide, config=OnlineConfig(worker_hang_s=30.0))
+    a = planner.plan(Budget(episodes=64))
+    _step(planner, world, a)
+    dead = planner._workers[1]
+    dead.quit()
+    dead.thread.join(5)
+    assert not dead.thread.is_alive()
+    t0 = time.monotonic()
+    _step(planner, world, planner.best_action())
+    assert time.monotonic() - t0 < 10.0 and planner._workers[1] is not dead and not planner.hung_threads
+    planner.close()

@@ -116,6 +116,8 @@ def mass_region_kernel(sites, metric_3d, points) -> int:
     cloud's radius, in the table's metric). A leg's table has hundreds of sites; a belief's cloud
     reaches a few."""
     n = points.shape[0]
+    if n == 0:
+        return 0      # as argmax of an empty count
     c0 = c1 = c2 = 0.0
     for k in range(n):
         c0 += points[k, 0]

@@ -257,7 +257,9 @@ class OnlinePlanner:
             raise ValueError("begin(): land is terminal, there is nothing to plan below it")
         belief_worker, policy_worker = self._ensure_workers()   # may raise: nothing has changed yet
         self._action = int(action)
-        self._stop.clear()
+        # A new stop signal and error list each step: a job abandoned in an earlier step (hung) holds its
+        # own, already set, so when it wakes it neither works on the tree or filter nor reports here.
+        self._stop = threading.Event()
         self._timing = StepTiming()
         self.decision_episodes, self.decision_s = 0, 0.0
         self._errors = []
@@ -265,26 +267,32 @@ class OnlinePlanner:
         self._budget, self._began = budget, time.monotonic()
         env_action = int(self.problem.action_ids[self._action])
         self._running = True
-        belief_worker.submit(self._guarded, "belief", self._propagate, env_action)
-        policy_worker.submit(self._guarded, "policy", self._improve, self._action, budget)
+        stop, errors = self._stop, self._errors
+        belief_worker.submit(self._guarded, "belief", stop, errors, self._propagate, env_action)
+        policy_worker.submit(self._guarded, "policy", stop, errors, self._improve, self._action, budget, stop)
 
     def _ensure_workers(self) -> list[StepWorker]:
-        """The two workers, made where a slot is empty (the first step, after a hang or close())."""
+        """The two workers, made where a slot is empty (the first step, after a hang or close()) or its
+        thread has died (an error that escaped `_guarded` itself: a job given to it would never run)."""
         for slot, name in enumerate(WORKER_NAMES):
-            if self._workers[slot] is None:
+            worker = self._workers[slot]
+            if worker is None or not worker.thread.is_alive():
                 self._workers[slot] = StepWorker(name)
         return list(self._workers)
 
-    def _guarded(self, thread: str, work, *args) -> None:
+    def _guarded(self, thread: str, stop: threading.Event, errors: list, work, *args) -> None:
         """A worker's job: an exception is kept for the decision loop (and stops the other worker
-        early) instead of dying with the thread."""
+        early) instead of dying with the thread. `stop` and `errors` are its step's: a job that wakes
+        after its step was given up (the hook hung it) returns without working."""
         try:
             if self.config.worker_hook is not None:
                 self.config.worker_hook(thread)
+            if stop.is_set():
+                return
             work(*args)
         except BaseException as exc:  # noqa: BLE001 - handed to the decision loop, never lost
-            self._errors.append(PlannerThreadError(thread, exc))
-            self._stop.set()
+            errors.append(PlannerThreadError(thread, exc))
+            stop.set()
 
     def _join_workers(self, stopping: bool) -> None:
         """Wait for the workers' jobs, each at most until it should have stopped plus `worker_grace_s`;
@@ -324,11 +332,11 @@ class OnlinePlanner:
         self.steps_propagated = 1
         self._timing.propagate_ms = 1e3 * (time.perf_counter() - t0)
 
-    def _improve(self, first_action: int, budget: Budget) -> None:
+    def _improve(self, first_action: int, budget: Budget, stop: threading.Event) -> None:
         t0 = time.perf_counter()
         done = 0
         chunk = self.config.improve_chunk_s
-        while not self._stop.is_set():
+        while not stop.is_set():
             if budget.seconds is not None:
                 left = budget.seconds - (time.perf_counter() - t0)
                 if left <= 0:
