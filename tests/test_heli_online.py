@@ -225,6 +225,19 @@ def test_the_workers_stay_parked_between_steps_and_end_with_close(setup):
     planner.close()
 
 
+def _holding_the_first(worker: str, release, seen: list):
+    """A worker hook that holds `worker`'s first job until `release` is set (later ones pass); the
+    thread of each of its jobs is appended to `seen`."""
+    import threading
+
+    def hook(thread):
+        if thread == worker:
+            seen.append(threading.get_ident())
+            if len(seen) == 1:
+                release.wait(30)
+    return hook
+
+
 def test_a_hung_worker_is_abandoned_and_replaced(setup):
     """A policy job that does not return in time is reported (WorkerHung), its thread kept in
     hung_threads; the next step runs on a new thread, and the abandoned one exits once its job returns."""
@@ -234,13 +247,8 @@ def test_a_hung_worker_is_abandoned_and_replaced(setup):
 
     world, guide = setup
     release, idents = threading.Event(), []
-
-    def hook(thread):
-        if thread == "policy":
-            idents.append(threading.get_ident())
-            if len(idents) == 1:
-                release.wait(30)
-    planner = make_planner(world, guide, config=OnlineConfig(worker_hook=hook, worker_hang_s=0.3))
+    planner = make_planner(world, guide, config=OnlineConfig(worker_hook=_holding_the_first("policy", release, idents),
+                                                             worker_hang_s=0.3))
     a = planner.plan(Budget(episodes=64))
     with pytest.raises(PlannerThreadError, match="policy thread: WorkerHung"):
         _step(planner, world, a)
@@ -300,14 +308,9 @@ def test_a_hung_belief_job_that_wakes_later_leaves_the_filter_alone(setup):
     from planners.heli.online import PlannerThreadError
 
     world, guide = setup
-    release, calls = threading.Event(), []
-
-    def hook(thread):
-        if thread == "belief":
-            calls.append(1)
-            if len(calls) == 1:
-                release.wait(30)
-    planner = make_planner(world, guide, config=OnlineConfig(worker_hook=hook, worker_hang_s=0.3))
+    release = threading.Event()
+    planner = make_planner(world, guide, config=OnlineConfig(worker_hook=_holding_the_first("belief", release, []),
+                                                             worker_hang_s=0.3))
     a = planner.plan(Budget(episodes=64))
     with pytest.raises(PlannerThreadError, match="belief thread: WorkerHung"):
         _step(planner, world, a)

@@ -20,8 +20,11 @@ class PublishedFigure:
 # RockSample: the "mdp" leaf value (with the problem's legal actions) over the "hypothesis" one,
 # whose lower bound credits no later sensing and so senses everything first (+1.9, better on 9 of
 # 10 paired runs at 1 s a step); the "mean" estimator ("max" kept checking, 29-58 steps an episode). Tag:
-# the "hypothesis" leaf (4 a leaf) over "mdp", UCB 10 over 4. POMCP keeps the UCB constant and
-# depth of `sm2p bench abt` on RockSample.
+# the "hypothesis" leaf (4 a leaf) over "mdp", UCB 10 over 4. Episodes a batch (episodes descend
+# together, Python's cost paid once a depth): 128 on RockSample(7,8) (95,000 episodes a second
+# against 47,000 at 32; 20.57 +- 1.92 over the 50 bench runs at 1 s a step), 64 on Tag (56,000
+# against 40,500; -5.93 +- 1.88 against -6.25 +- 1.79, paired difference +0.31 +- 2.17); RockSample(11,11)
+# keeps 32 (not measured with more). POMCP keeps the UCB constant and depth of `sm2p bench abt` on RockSample.
 @dataclass(frozen=True)
 class ProblemSpec:
     name: str                 # the --problem value
@@ -60,7 +63,7 @@ YE = "Ye, Somani, Hsu & Lee, JAIR 2017 (DESPOT)"
 PROBLEMS: dict[str, ProblemSpec] = {
     "rocksample-7-8": ProblemSpec(
         "rocksample-7-8", "RockSample(7,8)", _rocksample_7_8,
-        ABTConfig(exploration=4.0, max_depth=60, leaf_value="mdp"),
+        ABTConfig(exploration=4.0, max_depth=60, leaf_value="mdp", episodes_per_batch=128),
         exploration=4.0, max_depth=60, particles=1000, target=21.0,
         published=(PublishedFigure("POMCP", 20.71, SILVER), PublishedFigure("R-DESPOT", 20.9, YE, True),
                    PublishedFigure("SARSOP (offline)", 21.39, YE))),
@@ -71,7 +74,7 @@ PROBLEMS: dict[str, ProblemSpec] = {
         published=(PublishedFigure("POMCP", 20.01, SILVER), PublishedFigure("R-DESPOT", 21.8, YE, True))),
     "tag": ProblemSpec(
         "tag", "Tag", _tag,
-        ABTConfig(exploration=10.0, max_depth=60, leaf_value="hypothesis", rollouts_per_leaf=4),
+        ABTConfig(exploration=10.0, max_depth=60, leaf_value="hypothesis", rollouts_per_leaf=4, episodes_per_batch=64),
         exploration=10.0, max_depth=60, particles=1000, target=-6.5,
         published=(PublishedFigure("POMCP", -7.1, YE, True), PublishedFigure("R-DESPOT", -6.3, YE, True))),
 }
