@@ -21,10 +21,9 @@ class PublishedFigure:
 # whose lower bound credits no later sensing and so senses everything first (+1.9, better on 9 of
 # 10 paired runs at 1 s a step); the "mean" estimator ("max" kept checking, 29-58 steps an episode). Tag:
 # the "hypothesis" leaf (4 a leaf) over "mdp", UCB 10 over 4. Episodes a batch (episodes descend
-# together, Python's cost paid once a depth): 128 on RockSample(7,8) (95,000 episodes a second
-# against 47,000 at 32; 20.57 +- 1.92 over the 50 bench runs at 1 s a step), 64 on Tag (56,000
-# against 40,500; -5.93 +- 1.88 against -6.25 +- 1.79, paired difference +0.31 +- 2.17); RockSample(11,11)
-# keeps 32 (not measured with more). POMCP keeps the UCB constant and depth of `sm2p bench abt` on RockSample.
+# together, Python's cost paid once a depth): 128 on RockSample(7,8) and 64 on Tag, 2.5 and 1.4 times
+# the episodes a second of 32 and neutral on the return within 50 runs (README, "Results on a quiet
+# machine"); RockSample(11,11) keeps 32 (not measured with more). POMCP keeps the UCB constant and depth of `sm2p bench abt` on RockSample.
 @dataclass(frozen=True)
 class ProblemSpec:
     name: str                 # the --problem value
