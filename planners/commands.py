@@ -26,13 +26,14 @@ def run_bench_pomdp(args) -> int:
                                 seconds_per_step=args.seconds_per_step, max_steps=args.max_steps,
                                 seed=args.seed, workers=args.workers, planners=tuple(dict.fromkeys(args.planners)),
                                 out=Path(args.out) if args.out else None, pomcp_runs=args.pomcp_runs,
-                                first_run=args.first_run)
+                                first_run=args.first_run, starts=args.start_states)
     for line in run_pomdp_bench(options):
         print(json.dumps(line), flush=True)
     return 0
 
 
 def _register_bench_pomdp(bench) -> None:
+    from planners.benchmarks.bench_runs import STARTS
     from planners.benchmarks.suite import PROBLEMS
 
     p = bench.add_parser("pomdp", help="ABT (and pomdp-py POMCP) on RockSample(7,8), RockSample(11,11), Tag")
@@ -49,6 +50,10 @@ def _register_bench_pomdp(bench) -> None:
                         "--max-steps, so they are the long ones; default: --runs)")
     p.add_argument("--first-run", type=non_negative_int, default=0,
                    help="run only runs k >= this (default 0): splits one bench over several starts")
+    p.add_argument("--start-states", choices=STARTS, default="stratified",
+                   help="stratified (default): run k starts from the k-th state of a seeded permutation of the "
+                        "initial distribution's equally likely states, so as many runs as states visit each "
+                        "once; sampled: each run draws its own (the bench lines before 2026-12-24)")
     p.add_argument("--workers", type=positive_int, default=2, help="worker processes (default 2)")
     p.add_argument("--planners", type=_planner_list, default=("abt", "pomcp"),
                    help="comma-separated planners among abt,pomcp (default abt,pomcp)")

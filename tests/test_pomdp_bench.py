@@ -7,8 +7,8 @@ import pytest
 
 from companion.cli import main
 from planners.abt import ABTConfig, ABTPlanner, Budget
-from planners.benchmarks.bench_runs import RunKey, problem_of, true_state
-from planners.benchmarks.pomdp_bench import PomdpBenchOptions, interval95, run_keys
+from planners.benchmarks.bench_runs import RunKey, RunRecord, prior_start_value, problem_of, start_value, true_state
+from planners.benchmarks.pomdp_bench import PomdpBenchOptions, adjusted_mean, interval95, problem_line, run_keys
 from planners.benchmarks.suite import PROBLEMS
 
 
@@ -90,3 +90,107 @@ def test_bench_rejects_bad_flags_in_one_line(argv, flag, capsys):
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and flag in err[0]
+
+
+# ----- start states: stratified over the initial support, and the start-value adjustment ----------
+
+def _support_of_sampling(problem, draws=20000):
+    rows = problem.sample_initial_states(draws, np.random.default_rng(3))
+    return {tuple(r) for r in rows}
+
+
+@pytest.mark.parametrize("name", ["rocksample-7-8", "tag"])
+def test_initial_support_is_what_sampling_draws(name):
+    problem = PROBLEMS[name].make()
+    support = problem.enumerate_initial_states()
+    assert len({tuple(r) for r in support}) == len(support) == (256 if name == "rocksample-7-8" else 29 * 29)
+    assert {tuple(r) for r in support} == _support_of_sampling(problem)
+
+
+def test_stratified_runs_visit_every_start_state_once_and_seeds_differ():
+    problem = PROBLEMS["rocksample-7-8"].make()
+
+    def masks(seed, runs):
+        return [int(true_state(problem, RunKey("rocksample-7-8", "abt", k, seed, 1.0, 90, "stratified"))[0][2])
+                for k in runs]
+
+    first = masks(0, range(256))
+    assert sorted(first) == list(range(256))
+    assert masks(0, range(256, 260)) == first[:4]            # a second pass repeats the order
+    assert masks(1, range(256)) != first                      # another seed, another order
+    assert masks(0, range(5)) == first[:5]
+    # "sampled" keeps the bench lines of before: run k's own generator draws the state.
+    key = RunKey("rocksample-7-8", "abt", 7, 0, 1.0, 90)
+    assert key.starts == "sampled"
+    expected = problem.sample_initial_states(1, np.random.default_rng([0, 7]))[0]
+    assert np.array_equal(true_state(problem, key)[0], expected)
+    # a stratified run plans with run k's own generator, untouched by the choice of its state
+    b = true_state(problem, RunKey("rocksample-7-8", "abt", 7, 0, 1.0, 90, "stratified"))[1].random()
+    assert b == np.random.default_rng([0, 7]).random()
+
+
+def test_adjusted_mean_is_the_fitted_line_at_the_prior_start_value():
+    from scipy.stats import linregress, t
+
+    rng = np.random.default_rng(5)
+    values = rng.normal(27.0, 4.0, size=40)
+    returns = 1.1 * values - 9.0 + rng.normal(0.0, 2.0, size=40)
+    mean, half = adjusted_mean(list(returns), list(values), 28.5)
+    fit = linregress(values - 28.5, returns)  # the intercept is the line's value at the prior
+    assert abs(mean - fit.intercept) < 1e-9
+    assert abs(half - t.ppf(0.975, 38) * fit.intercept_stderr) < 1e-9
+    assert abs(mean - (1.1 * 28.5 - 9.0)) < half < 0.7 * interval95(list(returns))
+    assert adjusted_mean([1.0, 2.0], [3.0, 4.0], 3.5) is None
+    assert adjusted_mean([1.0, 2.0, 3.0], [4.0, 4.0, 4.0], 3.5) is None
+
+
+SMALL_RS_ROCKS = ((1, 1), (3, 2), (2, 4))
+
+
+def _small_rocksample():
+    from planners.benchmarks.rocksample import RockSample
+
+    return RockSample(size=5, rocks=SMALL_RS_ROCKS, start=(0, 2))
+
+
+def _best_tour(problem, x, y, mask):
+    """max over ordered subsets of the good rocks: walk (Manhattan), sample (+10), exit east (+10)."""
+    import itertools
+
+    g = problem.discount
+    good = [i for i in range(problem.num_rocks) if mask >> i & 1]
+    best = 10 * g ** (problem.size - 1 - x)
+    for k in range(1, len(good) + 1):
+        for order in itertools.permutations(good, k):
+            t, value, cx, cy = 0, 0.0, x, y
+            for i in order:
+                rx, ry = problem.rocks[i]
+                t += abs(rx - cx) + abs(ry - cy)
+                value += 10 * g ** t
+                t, cx, cy = t + 1, rx, ry
+            best = max(best, value + 10 * g ** (t + problem.size - 1 - cx))
+    return best
+
+
+def test_prior_start_value_is_the_mean_best_tour_over_the_rock_masks():
+    problem = _small_rocksample()
+    expected = np.mean([_best_tour(problem, 0, 2, mask) for mask in range(8)])
+    assert abs(prior_start_value(problem) - expected) < 1e-5
+    state = np.array([0.0, 2.0, 5.0])
+    assert abs(start_value(problem, state) - _best_tour(problem, 0, 2, 5)) < 1e-5
+
+
+def test_bench_line_carries_the_start_values_of_its_runs():
+    records = [RunRecord(RunKey("rocksample-7-8", "abt", k, 0, 1.0, 90, "stratified"), ret, 10, True, 1, 1, 1.0,
+                         0.5, 0.5, 1.0, start_value=v)
+               for k, (ret, v) in enumerate([(12.0, 20.0), (21.0, 29.0), (17.0, 26.0), (25.0, 33.0)])]
+    options = PomdpBenchOptions(problems=("rocksample-7-8",), runs=4, planners=("abt",))
+    line = problem_line("rocksample-7-8", options, records)
+    prior = prior_start_value(problem_of(PROBLEMS["rocksample-7-8"]))
+    assert line["starts"] == "stratified" and line["abt"]["start_value_mean"] == 27.0
+    assert line["abt"]["start_value_prior"] == round(prior, 3)
+    mean, half = adjusted_mean([12.0, 21.0, 17.0, 25.0], [20.0, 29.0, 26.0, 33.0], prior)
+    assert line["abt"]["return_mean_adjusted"] == round(mean, 3)
+    assert line["abt"]["return_mean"] == 18.75 and line["target_met"] is False
+    older = [RunRecord(**{**r.__dict__, "start_value": None}) for r in records]  # records from before
+    assert "return_mean_adjusted" not in problem_line("rocksample-7-8", options, older)["abt"]

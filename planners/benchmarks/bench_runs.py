@@ -1,7 +1,10 @@
 """One benchmark run (one episode of one planner on one problem), as a task a worker process runs.
 
-Run k of a problem draws its true initial state from `default_rng([seed, k])`, the same for ABT
-and POMCP, so the two are compared on the same start states. Both planners get the same time per
+Run k of a problem starts ABT and POMCP from the same true state, so the two are compared on the
+same start states: with `starts="sampled"` the state is drawn from `default_rng([seed, k])`; with
+`starts="stratified"` it is row `order[k mod M]` of the initial distribution's M equally likely
+states (`enumerate_initial_states`), `order` a permutation drawn from the seed, so M runs visit
+every start state once and fewer runs sample them without replacement. Both planners get the same time per
 step, initial belief size and rules. "model steps" are generative steps, tree and rollout alike;
 for POMCP only steps from non-terminal states count (pomdp-py simulates an ended game to its
 depth). "episodes" are ABT's episodes and POMCP's simulations.
@@ -28,9 +31,11 @@ class RunKey:
     seed: int
     seconds_per_step: float
     max_steps: int
+    starts: str = "sampled"   # "sampled" | "stratified" (records written before the field: sampled)
 
     def as_tuple(self) -> tuple:
-        return (self.problem, self.planner, self.run, self.seed, self.seconds_per_step, self.max_steps)
+        return (self.problem, self.planner, self.run, self.seed, self.seconds_per_step, self.max_steps,
+                self.starts)
 
 
 @dataclass
@@ -46,6 +51,7 @@ class RunRecord:
     load_after: float
     wall_seconds: float
     deprivations: int = 0     # POMCP restarts from the external particle filter
+    start_value: float | None = None  # V*(start state) of the fully observed MDP, where it is solved
 
     def as_dict(self) -> dict:
         out = asdict(self)
@@ -78,9 +84,38 @@ def problem_of(spec: ProblemSpec):
     return _PROBLEMS[spec.name]
 
 
+STARTS = ("stratified", "sampled")
+_ORDER_STREAM = 0x5354  # the permutation's own stream, apart from every run's default_rng([seed, k])
+
+
 def true_state(problem, key: RunKey) -> tuple[np.ndarray, np.random.Generator]:
     rng = np.random.default_rng([key.seed, key.run])
-    return problem.sample_initial_states(1, rng)[0], rng
+    if key.starts == "sampled":
+        return problem.sample_initial_states(1, rng)[0], rng
+    if key.starts != "stratified":
+        raise ValueError(f"starts must be one of {STARTS}, not {key.starts!r}")
+    support = problem.enumerate_initial_states()
+    order = np.random.default_rng([key.seed, _ORDER_STREAM]).permutation(len(support))
+    return support[order[key.run % len(support)]].copy(), rng
+
+
+def start_value(problem, state: np.ndarray) -> float | None:
+    """V*(state) of the problem's fully observed MDP (the run's control variate), None where the
+    problem does not enumerate its states."""
+    from planners.abt.mdp import cached_mdp, supports_mdp
+
+    if not supports_mdp(problem):
+        return None
+    return float(cached_mdp(problem).value_of(problem, state.reshape(1, -1))[0])
+
+
+def prior_start_value(problem) -> float | None:
+    """E[V*(s0)] over the initial distribution, exactly (the mean over its equally likely support)."""
+    from planners.abt.mdp import cached_mdp, supports_mdp
+
+    if not supports_mdp(problem) or not hasattr(problem, "enumerate_initial_states"):
+        return None
+    return float(np.mean(cached_mdp(problem).value_of(problem, problem.enumerate_initial_states())))
 
 
 def run_one(key: RunKey) -> RunRecord:
@@ -89,8 +124,10 @@ def run_one(key: RunKey) -> RunRecord:
     load_before, t0 = os.getloadavg()[0], time.perf_counter()
     runner = run_abt if key.planner == "abt" else run_pomcp
     fields = runner(spec, key)
+    problem = problem_of(spec)
     return RunRecord(key=key, load_before=load_before, load_after=os.getloadavg()[0],
-                     wall_seconds=time.perf_counter() - t0, **fields)
+                     wall_seconds=time.perf_counter() - t0,
+                     start_value=start_value(problem, true_state(problem, key)[0]), **fields)
 
 
 def run_abt(spec: ProblemSpec, key: RunKey) -> dict:

@@ -6,6 +6,13 @@ run is appended to DIR/runs.jsonl at once and a later start skips the runs alrea
 long bench can be stopped and resumed. One JSON line per problem: mean discounted return with a
 95 % Student-t interval, episodes and model steps per second of planning, for each planner, the
 ABT/POMCP ratios, and the load averages seen by the runs.
+
+Where the problem's fully observed MDP is solved, each planner's summary also carries the mean
+V*(s0) of its runs' start states beside its exact mean over the initial distribution, and the
+return adjusted for the difference (a regression estimate with V*(s0) as the control variate): on
+RockSample V*(s0) explains most of a run's return (which rocks are good), so the adjusted mean
+says how the planner would do on average start states with a far narrower interval. The plain
+mean stays the headline and the target is judged on it.
 """
 from __future__ import annotations
 
@@ -18,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from planners.benchmarks.bench_runs import RunKey, RunRecord, run_one
+from planners.benchmarks.bench_runs import RunKey, RunRecord, problem_of, prior_start_value, run_one
 from planners.benchmarks.suite import PROBLEMS
 
 
@@ -34,6 +41,7 @@ class PomdpBenchOptions:
     out: Path | None = None       # DIR: runs.jsonl appended and resumed
     pomcp_runs: int | None = None  # POMCP's runs when fewer than `runs` (None: `runs`)
     first_run: int = 0            # run only k >= first_run (split one bench over processes)
+    starts: str = "stratified"    # start states: "stratified" over the initial support, or "sampled"
 
 
 def runs_of(options: PomdpBenchOptions, planner: str) -> int:
@@ -44,7 +52,7 @@ def runs_of(options: PomdpBenchOptions, planner: str) -> int:
 
 def run_keys(options: PomdpBenchOptions) -> list[RunKey]:
     # ABT and POMCP of one run are adjacent, so the two see about the same load.
-    return [RunKey(p, planner, k, options.seed, options.seconds_per_step, options.max_steps)
+    return [RunKey(p, planner, k, options.seed, options.seconds_per_step, options.max_steps, options.starts)
             for p in options.problems for k in range(options.first_run, options.runs) for planner in options.planners
             if k < runs_of(options, planner)]
 
@@ -105,6 +113,36 @@ def interval95(values: list[float]) -> float | None:
     return float(t.ppf(0.975, len(values) - 1) * np.std(values, ddof=1) / np.sqrt(len(values)))
 
 
+def adjusted_mean(returns: list[float], values: list[float], prior: float) -> tuple[float, float] | None:
+    """The regression (control-variate) estimate of the mean return at start value `prior`, and the
+    half-width of its 95 % interval: the least-squares line of return on V*(s0) read at the prior
+    mean, with the t(n-2) interval of a fitted line's value there. None with fewer than 3 runs or
+    start values that do not vary."""
+    r, v = np.asarray(returns, dtype=float), np.asarray(values, dtype=float)
+    n = len(r)
+    spread = float(np.sum((v - v.mean()) ** 2)) if n else 0.0
+    if n < 3 or spread <= 1e-12:
+        return None
+    from scipy.stats import t
+
+    slope = float(np.sum((v - v.mean()) * (r - r.mean())) / spread)
+    residuals = r - r.mean() - slope * (v - v.mean())
+    scale = np.sqrt(np.sum(residuals ** 2) / (n - 2))
+    half = t.ppf(0.975, n - 2) * scale * np.sqrt(1.0 / n + (v.mean() - prior) ** 2 / spread)
+    return float(r.mean() - slope * (v.mean() - prior)), float(half)
+
+
+def start_value_summary(records: list[RunRecord], prior: float | None) -> dict:
+    values = [r.start_value for r in records]
+    if prior is None or not values or any(v is None for v in values):
+        return {}
+    out = {"start_value_mean": round(float(np.mean(values)), 3), "start_value_prior": round(prior, 3)}
+    adjusted = adjusted_mean([r.discounted_return for r in records], values, prior)
+    if adjusted is not None:
+        out["return_mean_adjusted"], out["return_ci95_adjusted"] = round(adjusted[0], 3), round(adjusted[1], 3)
+    return out
+
+
 def planner_summary(records: list[RunRecord]) -> dict:
     returns = [r.discounted_return for r in records]
     seconds = sum(r.planning_seconds for r in records)
@@ -125,11 +163,14 @@ def planner_summary(records: list[RunRecord]) -> dict:
 
 def problem_line(name: str, options: PomdpBenchOptions, records: list[RunRecord]) -> dict:
     spec = PROBLEMS[name]
+    problem = problem_of(spec)
+    prior = prior_start_value(problem)
     out: dict = {"bench": "pomdp", "problem": spec.title, "seconds_per_step": options.seconds_per_step,
-                 "max_steps": options.max_steps, "seed": options.seed, "discount": PROBLEMS[name].make().discount}
+                 "max_steps": options.max_steps, "seed": options.seed, "starts": options.starts,
+                 "discount": problem.discount}
     for planner in options.planners:
         mine = [r for r in records if r.key.planner == planner]
-        out[planner] = planner_summary(mine)
+        out[planner] = planner_summary(mine) | start_value_summary(mine, prior)
         if planner == "pomcp":
             out[planner]["deprivations"] = sum(r.deprivations for r in mine)
     if "abt" in out and "pomcp" in out and out["pomcp"]["model_steps_per_s"] > 0:

@@ -184,6 +184,14 @@ class RockSample:
         states[:, 2] = rng.integers(0, 1 << self.num_rocks, size=n)
         return states
 
+    def enumerate_initial_states(self) -> np.ndarray:
+        """The support of the initial distribution, each row equally likely: every rock mask at the
+        start cell."""
+        states = np.empty((1 << self.num_rocks, 3))
+        states[:, 0], states[:, 1] = self.start
+        states[:, 2] = np.arange(1 << self.num_rocks)
+        return states
+
     def step(self, states: np.ndarray, actions: np.ndarray, rng: np.random.Generator) -> StepResult:
         a = self._arrays
         nxt, obs, rewards, terminal = _step_batch(

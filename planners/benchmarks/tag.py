@@ -102,6 +102,11 @@ class Tag:
     def sample_initial_states(self, n: int, rng: np.random.Generator) -> np.ndarray:
         return rng.integers(0, self.num_cells, size=(n, 2)).astype(np.float64)
 
+    def enumerate_initial_states(self) -> np.ndarray:
+        """The support of the initial distribution, each row equally likely: robot and opponent in
+        any two cells, independently."""
+        return self.enumerate_states()
+
     def step(self, states: np.ndarray, actions: np.ndarray, rng: np.random.Generator) -> StepResult:
         a = self._arrays
         nxt, obs, rewards, terminal = _step_batch(
