@@ -1,6 +1,6 @@
 """The advice as MAVLink: one SM2P_ADVICE per decision epoch and the same in words (STATUSTEXT).
 
-Field meanings and units are those of sm2p_dialect/sm2p.xml. Unknown values follow common.xml:
+Field meanings and units are those of companion/mavlink/sm2p.xml. Unknown values follow common.xml:
 INT32_MAX for degE7, NaN for floats, UINT16_MAX for ids.
 """
 from __future__ import annotations

@@ -18,8 +18,6 @@ a thin root's top-up: the companion's summary, `decision_ms`).
 from __future__ import annotations
 
 import json
-import os
-import platform
 import re
 import subprocess
 import sys
@@ -30,7 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-import sm2p_dialect
+from companion import mavlink as dialect
+from scenarios.machine import load_1min, machine_info
 
 
 _PORT_LINE = re.compile(r"companion on udp 127\.0\.0\.1:(\d+)")
@@ -39,7 +38,7 @@ _PORT_LINE = re.compile(r"companion on udp 127\.0\.0\.1:(\d+)")
 def step_latencies(tlog: Path, sent_at: dict | None = None) -> dict[int, float]:
     """Per step: ms from the SITL sending the step's first GLOBAL_POSITION_INT to the advice arriving
     (`sent_at`, when given, gets each step's send time, wall seconds)."""
-    log = sm2p_dialect.connection(str(tlog))
+    log = dialect.connection(str(tlog))
     sent: dict[int, float] = {}
     latency: dict[int, float] = {}
     while True:
@@ -134,8 +133,7 @@ def main_bench(args) -> int:
     values = np.array(sorted(quiet.values())) if quiet else np.array([np.nan])
     window_ms = 5000.0 / args.speedup
     print(json.dumps({
-        "bench": "companion", "platform": platform.platform(), "cpu_count": os.cpu_count(),
-        "python": platform.python_version(), "load_1min": round(os.getloadavg()[0], 2),
+        "bench": "companion", "machine": machine_info(), "load_1min": load_1min(),
         "scenario": args.scenario, "speedup": args.speedup, "step_window_ms": window_ms, "budget_s": args.budget,
         "steps": outcome.get("steps"), "advised_steps": outcome["pilot"]["with_advice"],
         "advice_latency_ms_median": round(float(np.median(values)), 1),

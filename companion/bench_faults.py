@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import platform
 import secrets
 import signal
 import socket
@@ -26,11 +25,12 @@ from pathlib import Path
 from companion.fault_flight import BenchVehicle
 from companion.fault_injection import ENV as WORKER_FAULT_ENV
 from companion.fault_matrix import matrix
+from scenarios.machine import load_1min, machine_info
 from companion.fault_measure import TlogFollower, epochs, max_gap, said, summary_ok
 from scenarios.errors import UserError
-from sm2p_dialect.mission_protocol import MISSION, RALLY, PlanUploader
-from sm2p_dialect.plan_items import rally_items, victim_items, victim_number
-from sm2p_dialect.signing import SIGNING_ENV
+from companion.mavlink.mission_protocol import MISSION, RALLY, PlanUploader
+from companion.mavlink.plan_items import rally_items, victim_items, victim_number
+from companion.mavlink.signing import SIGNING_ENV
 
 ROOT = Path(__file__).resolve().parents[1]
 MS_PER_STEP = 5000
@@ -228,7 +228,7 @@ def main_bench_faults(args) -> int:
     except OSError as exc:
         raise UserError(f"--out-dir {out_dir}: cannot create ({exc.strerror})") from None
     world = load_world(args.scenario)
-    t0, load0 = time.perf_counter(), os.getloadavg()[0]
+    t0, load0 = time.perf_counter(), load_1min()
     bench = Bench(args, world, out_dir)
     plan = schedule(matrix(), PREROLL_STEPS, args.speedup, args.recovery)
     hooks = ",".join(f.worker_fault(BOOT_OFFSET_STEP + start) for start, f in plan if f.worker_fault is not None)
@@ -268,9 +268,8 @@ def main_bench_faults(args) -> int:
     advised = len(bench.vehicle.record.advice)
     log_final = bool(bench.tlog.bad == 0 and bench.tlog.tail_bytes() == 0 and final.get("advice_sent", 0) >= advised)
     print(json.dumps({
-        "bench": "faults", "platform": platform.platform(), "cpu_count": os.cpu_count(),
-        "python": platform.python_version(), "load_1min_start": round(load0, 2),
-        "load_1min_end": round(os.getloadavg()[0], 2), "scenario": args.scenario, "guide": args.guide,
+        "bench": "faults", "machine": machine_info(), "load_1min": [load0, load_1min()],
+        "scenario": args.scenario, "guide": args.guide,
         "speedup": args.speedup, "step_window_s": bench.window_s, "budget_s": args.budget,
         "recovery_epochs": args.recovery, "companion_boot_s": round(boot_s, 1), "worker_fault_hook": hooks,
         "faults": results, "targets_met": all(_targets_met(r) for r in results.values()),

@@ -14,6 +14,7 @@ import os
 import sys
 import threading
 
+from companion.mavlink.errors import InputError
 from scenarios.errors import UserError
 
 COMMAND_MODULES = (
@@ -64,7 +65,7 @@ def _dispatch(argv: list[str] | None) -> tuple[int, bool]:
     quick = bool(getattr(args, "exit_without_teardown", False))
     try:
         code = args.func(args)
-    except UserError as exc:
+    except (UserError, InputError) as exc:  # the world model's and the MAVLink layer's: one line each
         print(f"sm2p {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE, quick
     except KeyboardInterrupt:

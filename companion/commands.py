@@ -9,7 +9,6 @@ step. It prints one JSON line (the SITL's outcome with the companion's statistic
 """
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
@@ -20,30 +19,10 @@ import sys
 import time
 from pathlib import Path
 
-from planners.cli_types import positive_int
+from scenarios.cli_types import positive_float, positive_int, rate
 from planners.heli.guide_args import add_guide_args, guide_options
 from scenarios.errors import UserError
-from sm2p_dialect.signing import SIGNING_ENV, add_signing_argument, key_from_args, load_key
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not value > 0 or not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
-    return value
-
-
-def _probability(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not 0.0 <= value < 1.0:
-        raise argparse.ArgumentTypeError(f"must be in [0, 1), got {text}")
-    return value
-
+from companion.mavlink.signing import SIGNING_ENV, add_signing_argument, key_from_args, load_key
 
 def _check_common(args) -> None:
     """The output directory; the scenario and terrain files are checked by their loaders."""
@@ -73,16 +52,16 @@ def _copilot_config(args, lockstep: bool, world=None, worker_faults=None):
 
 
 def _add_planning_args(p) -> None:
-    p.add_argument("--budget", type=_positive_float, default=1.0, metavar="S",
+    p.add_argument("--budget", type=positive_float, default=1.0, metavar="S",
                    help="planning seconds per step (default 1.0)")
     p.add_argument("--episodes", type=positive_int, metavar="E",
                    help="plan a fixed number of ABT episodes per step instead of --budget seconds")
     p.add_argument("--particles", type=positive_int, default=2000, metavar="N", help="SIR particles (default 2000)")
-    p.add_argument("--deviation-model", type=_probability, default=0.1, metavar="P",
+    p.add_argument("--deviation-model", type=rate, default=0.1, metavar="P",
                    help="the belief expects the pilot to fly another action than advised with probability P "
                         "(default 0.1; 0: the advice is always flown)")
     add_guide_args(p)
-    p.add_argument("--mission-wait", type=_positive_float, default=10.0, metavar="S",
+    p.add_argument("--mission-wait", type=positive_float, default=10.0, metavar="S",
                    help="the first advice waits this long for the uploaded victims and hospital (default 10)")
 
 
@@ -91,7 +70,7 @@ def run_companion(args) -> int:
     from companion.fault_injection import from_env
     from companion.session import CompanionSession, SessionOptions
     from scenarios.scenario import load_scenario
-    from sm2p_dialect.links import parse_endpoint
+    from companion.mavlink.links import parse_endpoint
 
     _check_common(args)
     worker_faults = from_env()     # the test/bench hook, SM2P_INJECT_WORKER_FAULT (fault_injection.py)
@@ -305,7 +284,7 @@ def register(subparsers, bench) -> None:
     p.add_argument("--pilot-delay", type=float, default=0.0, metavar="P",
                    help="the simulated pilot applies the previous step's advice with probability P")
     p.add_argument("--max-steps", type=positive_int, default=None, help="override the scenario's step limit")
-    p.add_argument("--realtime", type=_positive_float, default=None, metavar="K",
+    p.add_argument("--realtime", type=positive_float, default=None, metavar="K",
                    help="instead of lockstep, the SITL runs K times faster than real time and the pilot acts at the "
                         "end of each step's 5/K s window with whatever advice has arrived (the budget is capped at "
                         "half the window)")
@@ -359,30 +338,30 @@ def register(subparsers, bench) -> None:
 
     b = bench.add_parser("companion", help="observation-to-advice latency of the companion flying in real time")
     b.add_argument("--scenario", default="1")
-    b.add_argument("--speedup", type=_positive_float, default=5.0,
+    b.add_argument("--speedup", type=positive_float, default=5.0,
                    help="the SITL's pace, simulated seconds per wall second (default 5: a 1 s step window)")
-    b.add_argument("--budget", type=_positive_float, default=0.4, help="planning seconds per step (default 0.4)")
+    b.add_argument("--budget", type=positive_float, default=0.4, help="planning seconds per step (default 0.4)")
     b.add_argument("--steps", type=positive_int, default=60, help="steps to fly (default 60)")
     b.add_argument("--flood-at", type=positive_int, default=20, metavar="K",
                    help="the flood starts at step K (default 20)")
     b.add_argument("--flood-rate", type=float, default=10_000.0, metavar="R",
                    help="flood messages per second (default 10000; 0: no flood)")
-    b.add_argument("--flood-seconds", type=_positive_float, default=10.0, metavar="S",
+    b.add_argument("--flood-seconds", type=positive_float, default=10.0, metavar="S",
                    help="how long the flood lasts (default 10)")
     b.set_defaults(func=run_bench)
 
     f = bench.add_parser("faults", help="the fault matrix: the companion against a scripted foreign autopilot, "
                                         "each fault in turn (heartbeat gaps, missed advice, alive, logs intact)")
     f.add_argument("--scenario", default="1", help="the mission map: 1, 2, 3 or a scenario .toml (default 1)")
-    f.add_argument("--speedup", type=_positive_float, default=5.0,
+    f.add_argument("--speedup", type=positive_float, default=5.0,
                    help="the autopilot's clock, simulated seconds per wall second (default 5: a 1 s step window)")
-    f.add_argument("--budget", type=_positive_float, default=0.4, help="planning seconds per step (default 0.4)")
+    f.add_argument("--budget", type=positive_float, default=0.4, help="planning seconds per step (default 0.4)")
     f.add_argument("--guide", choices=("roadmap", "straight"), default="roadmap",
                    help="the companion's mission guide (default roadmap, the companion's own default)")
     f.add_argument("--seed", type=int, default=0, help="the companion's and the autopilot's seed (default 0)")
     f.add_argument("--recovery", type=positive_int, default=4, metavar="N",
                    help="quiet epochs after each fault, counted with it (default 4)")
-    f.add_argument("--boot-timeout", type=_positive_float, default=900.0, metavar="S",
+    f.add_argument("--boot-timeout", type=positive_float, default=900.0, metavar="S",
                    help="seconds the companion may take to heartbeat ACTIVE (cold caches compile; default 900)")
     f.add_argument("--out-dir", default="out", help="where the companion's tlog and summary go (default ./out)")
     f.set_defaults(func=run_bench_faults)

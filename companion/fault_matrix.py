@@ -16,8 +16,8 @@ import time
 import numpy as np
 
 from companion.scripted_autopilot import ScriptedAutopilot
-from sm2p_dialect.mission_protocol import MISSION, PlanUploader
-from sm2p_dialect.plan_items import victim_items
+from companion.mavlink.mission_protocol import MISSION, PlanUploader
+from companion.mavlink.plan_items import victim_items
 
 INT32_MAX = 2**31 - 1
 MSG_SM2P_ADVICE = 27700

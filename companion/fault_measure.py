@@ -22,7 +22,7 @@ import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import sm2p_dialect
+from companion import mavlink as dialect
 
 STALE = 2
 MAV_STATE_CRITICAL = 5
@@ -42,7 +42,7 @@ class TlogFollower:
     bad_times: list = field(default_factory=list)   # wall time of every record that did not decode
 
     def read_new(self) -> tuple[float | None, float | None]:
-        parser = sm2p_dialect.mavlink().MAVLink(None, use_native=False)
+        parser = dialect.mavlink().MAVLink(None, use_native=False)
         try:
             with open(self.path, "rb") as fh:
                 fh.seek(self.offset)

@@ -33,13 +33,13 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import sm2p_dialect
+from companion import mavlink as dialect
 from companion.mission_inbox import MissionInbox
 from companion.params import ParamServer
-from sm2p_dialect.links import Port, open_endpoint
-from sm2p_dialect.mission_protocol import ProtocolTiming
-from sm2p_dialect.router import Router
-from sm2p_dialect.tlog import TlogWriter
+from companion.mavlink.links import Port, open_endpoint
+from companion.mavlink.mission_protocol import ProtocolTiming
+from companion.mavlink.router import Router
+from companion.mavlink.tlog import TlogWriter
 
 COMPANION_COMPONENT = 191          # MAV_COMP_ID_ONBOARD_COMPUTER
 MAV_TYPE_GCS = 6
@@ -72,7 +72,7 @@ class LinkConfig:
     command_retries: int = 5
     timing: ProtocolTiming = ProtocolTiming()
     tlog: Path | None = None
-    signing_key: bytes | None = None        # MAVLink 2 signing (sm2p_dialect/signing.py)
+    signing_key: bytes | None = None        # MAVLink 2 signing (companion/mavlink/signing.py)
     health_s: float = 10.0                  # ONBOARD_COMPUTER_STATUS period
     rerequest_s: float = 2.5                # autopilot silent, or no GLOBAL_POSITION_INT, this long: ask again
 
@@ -154,7 +154,7 @@ class Health:
 class CompanionLink:
     def __init__(self, world, config: LinkConfig) -> None:
         self.config = config
-        mod = sm2p_dialect.mavlink()
+        mod = dialect.mavlink()
         self.mod = mod
         self.tlog = TlogWriter(config.tlog) if config.tlog is not None else None
         self.router = Router(mod, config.system or 0, COMPANION_COMPONENT, self.tlog, signing_key=config.signing_key)

@@ -61,9 +61,9 @@ class SM2PModule(mp_module.MPModule):
         # multi_vehicle: MAVProxy hands a module only its target system's messages, and an unknown
         # message (SM2P_ADVICE in MAVProxy's dialect) carries no header, so no system: we filter ourselves.
         super().__init__(mpstate, "sm2p", "SM2P co-pilot advice", public=True, multi_vehicle=True)
-        import sm2p_dialect
+        from companion import mavlink as dialect
 
-        self.dialect = sm2p_dialect.mavlink()
+        self.dialect = dialect.mavlink()
         self.decoder = self.dialect.MAVLink(None, use_native=False)
         self.advice = None
         self.advice_time = None

@@ -24,8 +24,8 @@ import threading
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from sm2p_dialect.mission_protocol import ACCEPTED, FENCE, MISSION, RALLY, PlanReceiver, ProtocolTiming
-from sm2p_dialect.plan_items import PlanError, decode_fence, decode_rally, decode_victims, fence_zones, victim_label
+from companion.mavlink.mission_protocol import ACCEPTED, FENCE, MISSION, RALLY, PlanReceiver, ProtocolTiming
+from companion.mavlink.plan_items import PlanError, decode_fence, decode_rally, decode_victims, victim_label
 
 if TYPE_CHECKING:     # scenarios.world imports the terrain stack (seconds): not before the link is up
     from scenarios.world import Site
@@ -102,6 +102,8 @@ class MissionInbox:
                 self._post(MissionUpdate("hospital", hospital=self._site(self.world.hospital.name, lat, lon),
                                                   version=version))
         elif mission_type == FENCE:
+            from scenarios.fence import fence_zones  # the zones' geometry stack: not before the link is up
+
             zones = tuple(fence_zones(decode_fence(items), self.world.frame))
             self._post(MissionUpdate("zones", zones=zones, version=version))
 

@@ -10,7 +10,7 @@ or component 0 = all) are answered with PARAM_VALUE.
   integer, refused by the companion's own check -- e.g. the roadmap guide with no roadmap loaded) is
   answered with PARAM_VALUE holding the *old* value and a STATUSTEXT WARNING saying why.
 - With a signing key, unsigned or badly signed PARAM_SET is refused by the router like the other
-  commands (sm2p_dialect/signing.py: counted, and the link warns).
+  commands (companion/mavlink/signing.py: counted, and the link warns).
 
 The server lives in the link thread (the protocol wants prompt answers); `take()` hands the decision
 loop what changed since its last step.

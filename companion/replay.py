@@ -17,7 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import sm2p_dialect
+from companion import mavlink as dialect
 from companion.copilot import Copilot, CopilotConfig
 from companion.link import COMPANION_COMPONENT, TELEMETRY, Health, is_autopilot_heartbeat
 from companion.mission_inbox import MissionInbox
@@ -35,7 +35,7 @@ class ReplayLink:
     """Stands in for CompanionLink: the log is the input, what the companion would send is kept."""
 
     def __init__(self, world) -> None:
-        self.router = _Silent(sm2p_dialect.mavlink())
+        self.router = _Silent(dialect.mavlink())
         self.sent: list = []
         self.texts: list[tuple[int, str]] = []
         self.inbox = MissionInbox(self.router.mav, lambda msg: None, world)
@@ -77,7 +77,7 @@ class ReplayResult:
 
 def replay(path: Path, world, config: CopilotConfig) -> ReplayResult:
     try:
-        log = sm2p_dialect.connection(str(path))
+        log = dialect.connection(str(path))
     except OSError as exc:
         raise UserError(f"{path}: cannot read ({exc.strerror})") from None
     link = ReplayLink(world)

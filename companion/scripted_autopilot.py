@@ -10,10 +10,10 @@ from __future__ import annotations
 import math
 import time
 
-import sm2p_dialect
-from sm2p_dialect.mission_protocol import MISSION, RALLY, PlanUploader
-from sm2p_dialect.plan_items import rally_items, victim_items, victim_number
-from sm2p_dialect.signing import sign_outgoing
+from companion import mavlink as dialect
+from companion.mavlink.mission_protocol import MISSION, RALLY, PlanUploader
+from companion.mavlink.plan_items import rally_items, victim_items, victim_number
+from companion.mavlink.signing import sign_outgoing
 
 MAV_TYPE_HELICOPTER, MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_STATE_ACTIVE = 4, 3, 4
 
@@ -47,7 +47,7 @@ class ScriptedAutopilot:
                  host: str = "127.0.0.1"):
         self.world = world
         self.system = system
-        self.conn = sm2p_dialect.connection(f"udpout:{host}:{port}", source_system=system,
+        self.conn = dialect.connection(f"udpout:{host}:{port}", source_system=system,
                                             source_component=component)
         self.mav = self.conn.mav
         self.wire = Wire(self.conn)

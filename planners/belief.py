@@ -38,6 +38,7 @@ from numba import njit
 from scenarios.helicopter import (ALT, CEILING, EAST, NAVIGATION_ACTIONS, NORTH, SPEED, YAW, HelicopterModel,
                                   eq2_step, wrap_angle)
 from scenarios.jit import FASTMATH
+from planners.pomdp.belief import systematic_resample
 
 LAND_ACTION = 7  # scenarios.helicopter.Action.LAND: the state is held
 _NAVIGATION = tuple(int(a) for a in NAVIGATION_ACTIONS)
@@ -90,20 +91,6 @@ class UpdateInfo:
     tempering: float         # beta used (1.0 without outlier)
     best_chi2: float         # best particle's squared normalised residual
     reseeded: int
-
-
-def systematic_resample(weights: np.ndarray, rng: np.random.Generator, n: int | None = None) -> np.ndarray:
-    """Systematic resampling, vectorised: the same indices as filterpy's for the same offset."""
-    n = weights.shape[0] if n is None else n
-    return systematic_indices(weights, (rng.random() + np.arange(n)) / n)
-
-
-def systematic_indices(weights: np.ndarray, positions: np.ndarray) -> np.ndarray:
-    """Index j of each position: the first j with cumsum(weights)[j] > position (filterpy's rule),
-    clipped to the last particle when rounding leaves the total sum a hair below 1."""
-    cumulative = np.cumsum(weights)
-    cumulative /= cumulative[-1]
-    return np.minimum(np.searchsorted(cumulative, positions, side="right"), weights.shape[0] - 1)
 
 
 @contextlib.contextmanager

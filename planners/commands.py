@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from planners.cli_types import non_negative_int, positive_float, positive_int, probability
+from scenarios.cli_types import non_negative_int, positive_float, positive_int, probability
 
 
 def run_bench_abt(args) -> int:
@@ -103,6 +103,9 @@ def _planner_list(text: str) -> tuple[str, ...]:
 
 
 def register(subparsers, bench) -> None:
+    from planners.map_command import register_map
+
+    register_map(subparsers)  # `sm2p map`
     from planners.roadmap.cli import register as register_roadmap
 
     register_roadmap(subparsers, bench)  # `sm2p roadmap build|check` and `sm2p bench mission`

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import tempfile
 import time
 from pathlib import Path
@@ -15,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from scenarios.no_fly import NoFlyZone
+from scenarios.machine import load_1min, machine_info
 
 REAL_TERRAIN = Path(__file__).resolve().parents[2] / "shared" / "data" / "corsica_terrain" / "corsica_lonlat.obj"
 
@@ -35,11 +35,6 @@ def _best_ms(fn, repeats: int = 30) -> float:
         fn()
         best = min(best, time.perf_counter() - t0)
     return best * 1e3
-
-
-def machine() -> dict:
-    return {"machine": platform.machine(), "python": platform.python_version(), "cpus": os.cpu_count(),
-            "processor": platform.processor() or platform.machine()}
 
 
 def world_benchmark(terrain: str | None, particles: int = 10_000, seed: int = 0) -> dict:
@@ -69,7 +64,7 @@ def world_benchmark(terrain: str | None, particles: int = 10_000, seed: int = 0)
     return {"bench": "world", "terrain": world.terrain.source, "world_load_s": round(load_s, 3),
             "particles": particles, "collide_10k_ms": round(collide_ms, 4), "step_10k_ms": round(step_ms, 4),
             "lz_build_s": lz["lz_build_s"], "lz_cached_s": lz["lz_cached_s"], "lz_count": lz["lz_count"],
-            **machine()}
+            "load_1min": load_1min(), "machine": machine_info()}
 
 
 def run(args) -> int:

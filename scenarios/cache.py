@@ -12,19 +12,29 @@ from pathlib import Path
 import numpy as np
 
 
-def cache_dir() -> Path:
+def cache_root() -> Path:
+    """`$SM2P_CACHE_DIR`, else `~/.cache/sm2p`, not created (a writer creates what it writes into)."""
     root = os.environ.get("SM2P_CACHE_DIR")
-    path = Path(root) if root else Path.home() / ".cache" / "sm2p"
+    return Path(root) if root else Path.home() / ".cache" / "sm2p"
+
+
+def cache_dir() -> Path:
+    """`cache_root()`, created."""
+    path = cache_root()
     path.mkdir(parents=True, exist_ok=True)
     return path
 
 
 def save_npz_atomic(path: Path, **arrays: np.ndarray) -> None:
+    """Write `arrays` to `path` as .npz through a temporary file in the same directory, synced, then
+    moved into place: a reader sees the old file or the whole new one. OSError propagates."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)
+            np.savez(fh, **arrays)  # a file object, so numpy does not append ".npz" to the temporary name
+            fh.flush()
+            os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

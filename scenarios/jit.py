@@ -30,7 +30,7 @@ from pathlib import Path
 FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("scenarios", "planners", "companion", "sim_bridge", "sm2p_dialect")
+PACKAGES = ("scenarios", "planners", "companion", "sim_bridge")
 _USES_NUMBA = re.compile(r"^\s*(?:from\s+numba[\s.]|import\s+numba\b)", re.M)
 _IMPORTS = re.compile(r"^\s*(?:from|import)\s+((?:%s)(?:\.\w+)*)" % "|".join(PACKAGES), re.M)
 

@@ -35,7 +35,8 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from scenarios.errors import UserError
-from scenarios.lz_cache import cache_path, default_cache_dir, read_zone_arrays, write_zone_arrays
+from scenarios.cache import cache_root as default_cache_dir
+from scenarios.lz_cache import cache_path, read_zone_arrays, write_zone_arrays
 from scenarios.lz_locator import ZoneLocator, build_locator
 from scenarios.lz_outline import boundary_edges, set_outline
 

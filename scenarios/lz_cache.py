@@ -3,20 +3,19 @@
 The file holds only plain arrays (no pickles): the triangle indices of every zone (CSR), the scalar
 results, and the outlines as WKB bytes so loading needs no polygon union. Anything wrong with a file
 (truncated, bad zip CRC, missing or inconsistent arrays, another key) makes `read_zone_arrays` return
-None, and the caller rebuilds and overwrites it. Writes go to a temporary file in the same directory
-and are moved into place with os.replace, so a reader never sees half a file.
+None, and the caller rebuilds and overwrites it. Writes are `scenarios.cache.save_npz_atomic`'s, so a
+reader never sees half a file; the cache root is `scenarios.cache.cache_dir()`.
 """
 from __future__ import annotations
 
-import os
-import tempfile
 import warnings
 import zipfile
 from pathlib import Path
 
 import numpy as np
 
-CACHE_ENV = "SM2P_CACHE_DIR"
+from scenarios.cache import save_npz_atomic
+
 SUBDIR = "landing_zones"
 
 # Arrays a valid file must hold, with their dtype kind and number of dimensions.
@@ -33,12 +32,6 @@ SCHEMA = {
     "mean_elevation_m": ("f", 1),
     "touchdown_elevation_m": ("f", 1),
 }
-
-
-def default_cache_dir() -> Path:
-    """$SM2P_CACHE_DIR, else ~/.cache/sm2p."""
-    env = os.environ.get(CACHE_ENV)
-    return Path(env) if env else Path.home() / ".cache" / "sm2p"
 
 
 def cache_path(cache_dir: Path, key: str) -> Path:
@@ -94,22 +87,10 @@ def write_zone_arrays(path: Path, arrays: dict[str, np.ndarray]) -> bool:
     missing = set(SCHEMA) - set(arrays)
     if missing:
         raise ValueError(f"cache arrays missing {sorted(missing)}")
-    tmp_name = None
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=path.parent, prefix=path.stem, suffix=".tmp", delete=False) as fh:
-            tmp_name = fh.name
-            np.savez(fh, **arrays)  # a file object, so numpy does not append ".npz" to the temporary name
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp_name, path)
+        save_npz_atomic(path, **arrays)
         return True
     except OSError as exc:
         warnings.warn(f"{path}: cannot write landing-zone cache ({exc}); continuing without it",
                       RuntimeWarning, stacklevel=3)
-        if tmp_name is not None:
-            try:
-                os.unlink(tmp_name)
-            except OSError:
-                pass
         return False

@@ -38,7 +38,7 @@ class LocatorArrays:
 
 
 @njit(cache=True, inline="always")
-def _row_at(px, py, x0, y0, inv, nx, ny, cell_start, cell_triangles, tri_xy):
+def row_at(px, py, x0, y0, inv, nx, ny, cell_start, cell_triangles, tri_xy):
     """Row of tri_xy holding (east=px, north=py), or -1. Closed triangles: edges count as inside."""
     fx = (px - x0) * inv
     fy = (py - y0) * inv
@@ -69,7 +69,7 @@ def locate_rows(x0, y0, cell, nx, ny, cell_start, cell_triangles, tri_xy, north,
     """out[k] = row of tri_xy under (north[k], east[k]), or -1."""
     inv = 1.0 / cell
     for k in range(north.shape[0]):
-        out[k] = _row_at(east[k], north[k], x0, y0, inv, nx, ny, cell_start, cell_triangles, tri_xy)
+        out[k] = row_at(east[k], north[k], x0, y0, inv, nx, ny, cell_start, cell_triangles, tri_xy)
 
 
 @njit(cache=True)
@@ -77,7 +77,7 @@ def locate_zone_ids(x0, y0, cell, nx, ny, cell_start, cell_triangles, tri_xy, tr
     """out[k] = id of the zone holding (north[k], east[k]), or -1."""
     inv = 1.0 / cell
     for k in range(north.shape[0]):
-        t = _row_at(east[k], north[k], x0, y0, inv, nx, ny, cell_start, cell_triangles, tri_xy)
+        t = row_at(east[k], north[k], x0, y0, inv, nx, ny, cell_start, cell_triangles, tri_xy)
         out[k] = -1 if t < 0 else tri_zone[t]
 
 

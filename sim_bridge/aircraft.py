@@ -28,9 +28,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from scenarios.collision import Hit
+from scenarios.fence import fence_zones
 from scenarios.helicopter import ALT, CEILING, EAST, FUEL, NORTH, SPEED, YAW, Action
 from scenarios.no_fly import NoFlyZone
-from sm2p_dialect.plan_items import fence_zones
 from scenarios.world import World
 
 GOAL_REWARD = 10_000.0

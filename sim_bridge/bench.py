@@ -11,26 +11,15 @@ second of this process with the load average, since a shared machine slows the w
 from __future__ import annotations
 
 import json
-import os
-import platform
 import socket
 import tempfile
 import time
 from pathlib import Path
 
 from scenarios.scenario import load_scenario
+from scenarios.machine import load_1min, machine_info
 from scenarios.world import load_world
 from sim_bridge.run import RunOptions, prepare
-
-
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def bench_sitl(scenario: str = "1", steps: int = 3000, terrain: str | None = None) -> dict:
@@ -62,12 +51,11 @@ def bench_sitl(scenario: str = "1", steps: int = 3000, terrain: str | None = Non
             seed += 1
     sink.close()
     return {"bench": "sitl", "steps_per_s": round(done / elapsed, 1), "steps_per_cpu_s": round(done / cpu, 1),
-            "load_avg_1m": round(os.getloadavg()[0], 2), "steps": done, "missions": runs,
+            "load_1min": load_1min(), "steps": done, "missions": runs,
             "mavlink_packets_per_step": round(packets / done, 2), "packets_per_s": round(packets / elapsed),
             "outcomes": outcomes, "scenario": world.scenario.name, "pilot": "scripted", "speedup": "inf",
             "mission_control": "none", "tlog": True,
-            "machine": {"cpu": _cpu_model(), "cores": os.cpu_count(), "python": platform.python_version(),
-                        "system": platform.system(), "arch": platform.machine()}}
+            "machine": machine_info()}
 
 
 def main_bench(args) -> int:

@@ -5,7 +5,7 @@ import math
 from pathlib import Path
 
 from scenarios.errors import UserError
-from sm2p_dialect.signing import add_signing_argument, key_from_args
+from companion.mavlink.signing import add_signing_argument, key_from_args
 
 RATE_NAMES = ("HEARTBEAT", "SYS_STATUS", "SYSTEM_TIME", "GPS_RAW_INT", "ATTITUDE", "GLOBAL_POSITION_INT",
               "EXTENDED_SYS_STATE", "HOME_POSITION")

@@ -1,9 +1,9 @@
 """Mission control: the ground station of a scenario (system 255, component 190, MAV_TYPE_GCS).
 
 It speaks only MAVLink. Once it hears the companion's heartbeat (system 1, component 191) it uploads
-with the standard mission protocol (sm2p_dialect.mission_protocol, timeouts and retries as the guide
+with the standard mission protocol (companion.mavlink.mission_protocol, timeouts and retries as the guide
 says) the announced victims (mission plan), the hospital (rally plan) and the active no-fly zones
-(fence plan); see sm2p_dialect.plan_items for the item encodings. The fence also goes to the
+(fence plan); see companion.mavlink.plan_items for the item encodings. The fence also goes to the
 autopilot (system 1, component 1), as a ground station uploads a geofence to a vehicle: the SITL
 makes it part of its truth. Then it plays the scenario's events at their steps, reading the step from
 the autopilot's time_boot_ms (step = time_boot_ms // 5000):
@@ -35,9 +35,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from scenarios.zone_placement import BlockingLead, blocking_circle_centre
-from sm2p_dialect.mission_protocol import FENCE, MISSION, RALLY, TYPE_NAMES, PlanUploader, ProtocolTiming
-from sm2p_dialect.plan_items import FenceShape, fence_items, rally_items, victim_items, victim_number, write_qgc_wpl
-from sm2p_dialect.signing import check_incoming, protected_ids, sign_outgoing
+from companion.mavlink.mission_protocol import FENCE, MISSION, RALLY, TYPE_NAMES, PlanUploader, ProtocolTiming
+from companion.mavlink.plan_items import FenceShape, fence_items, rally_items, victim_items, victim_number, write_qgc_wpl
+from companion.mavlink.signing import check_incoming, protected_ids, sign_outgoing
 
 MAV_TYPE_GCS = 6
 MAV_AUTOPILOT_INVALID = 8

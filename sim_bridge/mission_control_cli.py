@@ -7,7 +7,7 @@ import sys
 import threading
 import time
 
-import sm2p_dialect
+from companion import mavlink as dialect
 from scenarios.world import load_world
 from sim_bridge.mission_control import MissionControl, MissionControlConfig
 
@@ -19,13 +19,13 @@ EXIT_INTERRUPTED = 130
 def run_mission_control(args) -> int:
     world = load_world(args.scenario, terrain=args.terrain)
     cfg = MissionControlConfig(fence_to_autopilot=not args.no_fence_to_autopilot)
-    from sm2p_dialect.signing import check_incoming, key_from_args, protected_ids, sign_outgoing
+    from companion.mavlink.signing import check_incoming, key_from_args, protected_ids, sign_outgoing
 
     key = key_from_args(args)
-    conn = sm2p_dialect.connection(args.connect, source_system=cfg.system, source_component=cfg.component)
+    conn = dialect.connection(args.connect, source_system=cfg.system, source_component=cfg.component)
     if key is not None:
         sign_outgoing(conn.mav, key)
-        check_incoming(conn.mav, key, protected_ids(sm2p_dialect.mavlink()))
+        check_incoming(conn.mav, key, protected_ids(dialect.mavlink()))
     log_fh = open(args.log, "a", encoding="utf-8") if args.log else None
     echo = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
     control = MissionControl(world, conn.mav, conn.mav.send, cfg, echo=echo, export_dir=args.export_plans)

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-import sm2p_dialect
+from companion import mavlink as dialect
 from scenarios.errors import UserError
 from scenarios.scenario import load_scenario
 from scenarios.world import load_world
@@ -21,9 +21,9 @@ from sim_bridge.outcome import EXIT_INTERRUPTED, exit_code, outcome_record, writ
 from sim_bridge.pilot import PilotConfig, PilotModel
 from sim_bridge.scripted import ScriptedAdvisor
 from sim_bridge.sitl import Sitl, SitlConfig
-from sm2p_dialect.links import PipePort, TcpServer, UdpInPort, open_endpoint, parse_endpoint
-from sm2p_dialect.router import Router
-from sm2p_dialect.tlog import TlogWriter
+from companion.mavlink.links import PipePort, TcpServer, UdpInPort, open_endpoint, parse_endpoint
+from companion.mavlink.router import Router
+from companion.mavlink.tlog import TlogWriter
 
 DEFAULT_ENDPOINTS = ("udpout:127.0.0.1:14550",)
 SIGNAL_EXIT = {"SIGINT": EXIT_INTERRUPTED, "SIGTERM": 143}
@@ -46,7 +46,7 @@ class RunOptions:
     pilot_config: PilotConfig = PilotConfig()
     rates_us: dict = field(default_factory=dict)
     max_steps: int | None = None
-    signing_key: bytes | None = None       # MAVLink 2 signing of every link (sm2p_dialect/signing.py)
+    signing_key: bytes | None = None       # MAVLink 2 signing of every link (companion/mavlink/signing.py)
     progress_every_s: float = 5.0
     echo: bool = True
 
@@ -96,7 +96,7 @@ def prepare(opts: RunOptions, world=None) -> PreparedRun:
     out_dir = Path(opts.out_dir)
     tlog_path = out_dir / f"{name}.tlog" if opts.tlog else None
     tlog = TlogWriter(tlog_path) if tlog_path else None
-    mod = sm2p_dialect.mavlink()
+    mod = dialect.mavlink()
     router = Router(mod, 1, 1, tlog, signing_key=opts.signing_key)
     opened = []
     try:

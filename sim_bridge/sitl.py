@@ -29,9 +29,9 @@ from sim_bridge.pilot import PilotDecision, PilotModel
 from sim_bridge.telemetry import (ATTITUDE, AUTOPILOT_VERSION, GLOBAL_POSITION_INT, MAV_STATE_EMERGENCY,
                                   MAV_STATE_FLIGHT_TERMINATION, MAV_STATE_STANDBY, MESSAGE_INTERVAL, REQUESTABLE,
                                   Snapshot, Streams, TelemetryEncoder, home_of, snapshot)
-from sm2p_dialect.fastpack import FastPacker
-from sm2p_dialect.mission_protocol import FENCE, PlanReceiver, ProtocolTiming
-from sm2p_dialect.plan_items import decode_fence, validate_plan
+from companion.mavlink.fastpack import FastPacker
+from companion.mavlink.mission_protocol import FENCE, PlanReceiver, ProtocolTiming
+from companion.mavlink.plan_items import decode_fence, validate_plan
 
 MAV_CMD_GET_MESSAGE_INTERVAL = 510
 MAV_CMD_SET_MESSAGE_INTERVAL = 511

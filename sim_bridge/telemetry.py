@@ -158,7 +158,7 @@ class TelemetryEncoder:
     FAST = (HEARTBEAT, SYS_STATUS, SYSTEM_TIME, GPS_RAW_INT, ATTITUDE, GLOBAL_POSITION_INT, EXTENDED_SYS_STATE)
 
     def __init__(self, mav, epoch_unix_us: int, home: tuple[float, float, float], mav_module=None):
-        from sm2p_dialect.fastpack import FastPacker
+        from companion.mavlink.fastpack import FastPacker
 
         self.mav = mav
         self.epoch_unix_us = epoch_unix_us

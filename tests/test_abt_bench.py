@@ -1,5 +1,7 @@
 """`sm2p bench abt` prints one JSON line with the comparison fields; sections can be added."""
 import json
+import os
+import platform
 
 import pytest
 
@@ -15,9 +17,9 @@ def test_bench_abt_prints_one_json_line(capsys):
     lines = capsys.readouterr().out.strip().splitlines()
     assert len(lines) == 1
     out = json.loads(lines[0])
-    for key in ("abt_sims_per_s", "pomcp_sims_per_s", "sims_ratio", "abt_return", "pomcp_return",
-                "platform", "cpu_count"):
+    for key in ("abt_sims_per_s", "pomcp_sims_per_s", "sims_ratio", "abt_return", "pomcp_return", "load_1min"):
         assert key in out, key
+    assert out["machine"]["cores"] == os.cpu_count() and out["machine"]["python"] == platform.python_version()
     assert out["abt_sims_per_s"] > 0 and out["pomcp_sims_per_s"] > 0
 
 

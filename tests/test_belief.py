@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from planners.belief import (BeliefConfig, SIRBelief, filterpy_resampler, seeded_global_random, systematic_indices,
-                             systematic_resample)
+from planners.belief import BeliefConfig, SIRBelief, filterpy_resampler, seeded_global_random
+from planners.pomdp.belief import systematic_indices, systematic_resample
 from scenarios.helicopter import HelicopterModel, make_state
 
 MODEL = HelicopterModel()

@@ -11,7 +11,7 @@ from dataclasses import replace
 import pytest
 from pymavlink import mavutil
 
-import sm2p_dialect
+from companion import mavlink as dialect
 from companion_support import FAST_PLANNING, running_companion
 from test_sitl_support import running_sitl, world
 
@@ -83,7 +83,7 @@ def test_fly_end_to_end_writes_its_files(tmp_path):
     assert summary["advice_sent"] == line["companion"]["advice_sent"]
     # Both tlogs are pymavlink tlogs; the companion's advice is in both (sent by one, received by the other).
     for path in (tmp_path / "f.tlog", tmp_path / "f-companion.tlog"):
-        log = sm2p_dialect.connection(str(path))
+        log = dialect.connection(str(path))
         steps = []
         while True:
             m = log.recv_match()      # (type= filters by the ids of mavutil's global dialect: not ours)
@@ -99,7 +99,7 @@ def test_fly_end_to_end_writes_its_files(tmp_path):
 
 
 def _advice_of(tlog) -> list:
-    log = sm2p_dialect.connection(str(tlog))
+    log = dialect.connection(str(tlog))
     out = []
     while True:
         m = log.recv_match()
@@ -180,7 +180,7 @@ def test_fly_signed_every_frame_and_advice_accepted(tmp_path):
     assert outcome["pilot"]["with_advice"] == 6 and outcome["advice"]["rejected"] == 0
     # Every frame either side sent carries a signature (incompat flag 1, 13 trailing bytes).
     for path, source in ((tmp_path / "f.tlog", (1, 1)), (tmp_path / "f-companion.tlog", (1, 191))):
-        log = sm2p_dialect.connection(str(path))
+        log = dialect.connection(str(path))
         seen = 0
         while True:
             m = log.recv_match()

@@ -10,8 +10,8 @@ import pytest
 
 from companion_support import FakeAutopilot, running_companion
 from scenarios.helicopter import Action
-from sm2p_dialect.mission_protocol import MISSION
-from sm2p_dialect.plan_items import victim_items
+from companion.mavlink.mission_protocol import MISSION
+from companion.mavlink.plan_items import victim_items
 from test_sitl_support import world
 
 
@@ -478,10 +478,10 @@ def test_errors_are_counted_never_dropped_silently(w1):
     shows them (the link's statistics)."""
     import time
 
-    import sm2p_dialect
+    from companion import mavlink as dialect
     from companion.link import CompanionLink, LinkConfig
-    from sm2p_dialect.links import MavutilPort
-    from sm2p_dialect.router import Router
+    from companion.mavlink.links import MavutilPort
+    from companion.mavlink.router import Router
 
     class Broken:
         def recv(self, n):
@@ -489,7 +489,7 @@ def test_errors_are_counted_never_dropped_silently(w1):
 
     port = MavutilPort.__new__(MavutilPort)
     port.name, port.conn = "serial:/dev/fake", Broken()
-    router = Router(sm2p_dialect.mavlink(), 1, 191, None)
+    router = Router(dialect.mavlink(), 1, 191, None)
     router.add(port)
     assert port.recv_chunks() == [] and port.recv_chunks() == []
     assert router.port_errors() == {"serial:/dev/fake": {"recv": 2, "send": 0}}

@@ -10,12 +10,12 @@ import time
 
 import pytest
 
-import sm2p_dialect
+from companion import mavlink as dialect
 
 from companion.link import CompanionLink, LinkConfig
 from companion.params import BY_NAME, SPECS, readme_table
 from companion_support import FakeAutopilot, running_companion
-from sm2p_dialect.signing import sign_outgoing
+from companion.mavlink.signing import sign_outgoing
 from test_sitl_support import world
 
 KEY = bytes(range(32))
@@ -240,7 +240,7 @@ def test_unsigned_or_badly_signed_param_set_is_refused(tmp_path, w1):
             _step(ap, 0)
             ap.mav.signing.sign_outgoing = False                     # unsigned
             ap.mav.param_set_send(ap.system, 191, b"SM2P_PARTICLES", 400, 6)
-            wrong = sm2p_dialect.mavlink().MAVLink(ap.conn, srcSystem=ap.system, srcComponent=1, use_native=False)
+            wrong = dialect.mavlink().MAVLink(ap.conn, srcSystem=ap.system, srcComponent=1, use_native=False)
             sign_outgoing(wrong, bytes(32))                          # signed with the wrong key
             wrong.param_set_send(ap.system, 191, b"SM2P_PARTICLES", 450, 6)
             ap.mav.param_request_list_send(ap.system, 191)           # reading needs no signature

@@ -12,11 +12,11 @@ from pathlib import Path
 import pymavlink
 import pytest
 
-import sm2p_dialect
+from companion import mavlink as dialect
 from scenarios.helicopter import Action
-from sm2p_dialect import generate
-from sm2p_dialect.fastpack import FastPacker
-from sm2p_dialect.signing import sign_outgoing
+from companion.mavlink import generate
+from companion.mavlink.fastpack import FastPacker
+from companion.mavlink.signing import sign_outgoing
 
 ALL_XML = Path(pymavlink.__file__).parent / "dialects" / "v20" / "all.xml"
 REPO = Path(__file__).resolve().parents[1]
@@ -24,7 +24,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 def _all_definitions():
     """Message ids, message names and enum names of all.xml and everything it includes."""
-    from sm2p_dialect.generate import _include_closure
+    from companion.mavlink.generate import _include_closure
 
     ids, names, enums = {}, set(), set()
     for path in (ALL_XML, *_include_closure(ALL_XML)):
@@ -38,7 +38,7 @@ def _all_definitions():
 
 
 def _ours():
-    return ET.parse(sm2p_dialect.XML_PATH).getroot()
+    return ET.parse(dialect.XML_PATH).getroot()
 
 
 def test_message_ids_are_private_and_free_in_all_xml():
@@ -48,13 +48,13 @@ def test_message_ids_are_private_and_free_in_all_xml():
     assert len(messages) == 3
     for m in messages:
         mid = int(m.get("id"))
-        assert mid in sm2p_dialect.PRIVATE_ID_RANGE
+        assert mid in dialect.PRIVATE_ID_RANGE
         assert mid not in ids, f"{m.get('name')} id {mid} clashes with {ids.get(mid)}"
         assert m.get("name") not in names
     for e in root.iter("enum"):
         assert e.get("name") not in enums
-    assert {int(m.get("id")) for m in messages} == {sm2p_dialect.MSG_ID_ADVICE, sm2p_dialect.MSG_ID_CLOUD_CEILING,
-                                                    sm2p_dialect.MSG_ID_PILOT_REPORT}
+    assert {int(m.get("id")) for m in messages} == {dialect.MSG_ID_ADVICE, dialect.MSG_ID_CLOUD_CEILING,
+                                                    dialect.MSG_ID_PILOT_REPORT}
 
 
 def test_every_field_and_enum_entry_is_documented_with_units_where_physical():
@@ -71,14 +71,14 @@ def test_every_field_and_enum_entry_is_documented_with_units_where_physical():
 
 
 def test_pilot_action_enum_equals_the_model_actions():
-    mav = sm2p_dialect.mavlink()
+    mav = dialect.mavlink()
     for a in Action:
         assert getattr(mav, f"SM2P_PILOT_ACTION_{a.name}") == int(a)
     assert mav.SM2P_PILOT_ACTION_NONE == 255
 
 
 def test_module_is_generated_into_the_cache_not_the_package_or_site_packages():
-    mod = sm2p_dialect.mavlink()
+    mod = dialect.mavlink()
     path = Path(mod.__file__).resolve()
     site = Path(pymavlink.__file__).resolve().parents[1]
     assert site not in path.parents
@@ -90,7 +90,7 @@ def test_module_is_generated_into_the_cache_not_the_package_or_site_packages():
 def test_changed_xml_regenerates_under_a_new_hash(tmp_path, monkeypatch):
     monkeypatch.setenv("SM2P_CACHE_DIR", str(tmp_path / "cache"))
     xml = tmp_path / "sm2p.xml"
-    shutil.copy(sm2p_dialect.XML_PATH, xml)
+    shutil.copy(dialect.XML_PATH, xml)
     first = generate.module_path(xml)
     text = xml.read_text().replace('<message id="27702" name="SM2P_PILOT_REPORT">',
                                    '<message id="27703" name="SM2P_PILOT_REPORT">')
@@ -105,18 +105,18 @@ def test_changed_xml_regenerates_under_a_new_hash(tmp_path, monkeypatch):
 def test_invalid_xml_is_a_dialect_error_and_leaves_no_module(tmp_path, monkeypatch):
     monkeypatch.setenv("SM2P_CACHE_DIR", str(tmp_path / "cache"))
     xml = tmp_path / "sm2p.xml"
-    broken = sm2p_dialect.XML_PATH.read_text().replace('type="uint32_t" name="step"', 'type="uint33_t" name="step"')
+    broken = dialect.XML_PATH.read_text().replace('type="uint32_t" name="step"', 'type="uint33_t" name="step"')
     xml.write_text(broken)
-    with pytest.raises(sm2p_dialect.DialectError):
+    with pytest.raises(dialect.DialectError):
         generate.load(xml)
     assert not generate.module_path(xml).exists()
 
 
 def test_advice_roundtrip_through_a_connection_pair():
     """The connection helper speaks the dialect both ways over loopback UDP."""
-    server = sm2p_dialect.connection("udpin:127.0.0.1:0", source_system=1, source_component=1)
+    server = dialect.connection("udpin:127.0.0.1:0", source_system=1, source_component=1)
     port = server.port.getsockname()[1]
-    client = sm2p_dialect.connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=191)
+    client = dialect.connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=191)
     try:
         client.mav.sm2p_advice_send(5000, 1, 2, 1, 7, 426800000, 93020000, 300.0, -412.5, 426810000, 93030000,
                                     250.0, 1.5, 30.0, 90.0, 12.0, 8.0, 480.5, 1000, 12, 3400, 9, 410.0, 1, 9)
@@ -149,7 +149,7 @@ def test_advice_roundtrip_through_a_connection_pair():
     ("SM2P_PILOT_REPORT", (0, 0, 0, 0, 0, 0, 0)),  # all zeros: truncated to one payload byte
 ])
 def test_fast_packer_is_byte_exact(name, fields):
-    mod = sm2p_dialect.mavlink()
+    mod = dialect.mavlink()
     cls = getattr(mod, f"MAVLink_{name.lower()}_message")
     mav = mod.MAVLink(None, srcSystem=1, srcComponent=1)
     mav.seq = 77
@@ -167,7 +167,7 @@ def test_fast_packer_is_byte_exact(name, fields):
 
 
 def test_fast_packer_refuses_array_messages():
-    mod = sm2p_dialect.mavlink()
+    mod = dialect.mavlink()
     with pytest.raises(ValueError):
         FastPacker(mod, mod.MAVLink_home_position_message, 1, 1)
 
@@ -194,3 +194,27 @@ def test_a_corrupt_or_stale_compiled_dialect_is_compiled_again(tmp_path):
     assert generate._read_compiled(compiled, key) is not None
     compiled.unlink()
     assert generate._read_compiled(compiled, key) is None
+
+
+def test_the_mavlink_layer_keeps_its_module_in_the_project_cache(tmp_path, monkeypatch):
+    """The layer reads the cache root itself (it imports nothing else of ours): the same directory as
+    the world model's cache, with and without $SM2P_CACHE_DIR."""
+    from scenarios.cache import cache_dir
+
+    monkeypatch.setenv("SM2P_CACHE_DIR", str(tmp_path / "c"))
+    assert generate.cache_root() == cache_dir() == tmp_path / "c"
+    assert generate.module_path().parent == tmp_path / "c" / "mavlink"
+    monkeypatch.delenv("SM2P_CACHE_DIR")
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert generate.cache_root() == cache_dir() == tmp_path / "home" / ".cache" / "sm2p"
+
+
+def test_a_bad_endpoint_is_the_layers_own_error_and_one_line_from_sm2p(capsys, tmp_path):
+    from companion.cli import main
+    from companion.mavlink.links import parse_endpoint
+
+    with pytest.raises(dialect.InputError, match="--connect udpin:127.0.0.1:70000: port must be 0..65535"):
+        parse_endpoint("udpin:127.0.0.1:70000", "--connect")
+    assert main(["companion", "--connect", "udpin:127.0.0.1:70000", "--out-dir", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "port must be 0..65535" in err[0] and "Traceback" not in err[0]

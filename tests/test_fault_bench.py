@@ -8,7 +8,7 @@ import struct
 import numpy as np
 import pytest
 
-import sm2p_dialect
+from companion import mavlink as dialect
 from companion.bench_faults import check_args, fault_steps, schedule
 from companion.fault_flight import Record
 from companion.fault_matrix import DuplicateReorder, GarbageBytes, Silence, WorkerHangs, matrix
@@ -53,7 +53,7 @@ def test_an_epoch_is_the_faults_own_only_when_the_fault_kept_its_fix_away():
 
 
 def test_the_tlog_is_read_to_its_last_complete_record_and_a_bad_one_is_counted(tmp_path):
-    mav = sm2p_dialect.mavlink().MAVLink(None, srcSystem=42, srcComponent=191)
+    mav = dialect.mavlink().MAVLink(None, srcSystem=42, srcComponent=191)
     beat = mav.heartbeat_encode(18, 8, 0, 0, 4).pack(mav)
     text = mav.statustext_encode(4, b"SM2P: hello", 0, 0).pack(mav)
     stamp = struct.Struct(">Q").pack

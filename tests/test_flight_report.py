@@ -16,14 +16,14 @@ import time
 import numpy as np
 import pytest
 
-import sm2p_dialect
+from companion import mavlink as dialect
 from test_sitl_support import world as load_test_world
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
 
 def _read_all(path):
-    log = sm2p_dialect.connection(str(path))
+    log = dialect.connection(str(path))
     out = []
     while True:
         m = log.recv_match()

@@ -53,12 +53,12 @@ def test_the_papers_solver_routes_as_the_exact_sweep_does(world, solver):
 
 
 def test_mission_control_records_an_edge_removal_it_cannot_play(world):
-    import sm2p_dialect
+    from companion import mavlink as dialect
     from sim_bridge.mission_control import MissionControl
 
     scenario = dataclasses.replace(world.scenario, events=(EventSpec(step=2, kind="remove_mission_edge"),))
     w = dataclasses.replace(world, scenario=scenario)
-    mav = sm2p_dialect.mavlink().MAVLink(None, srcSystem=255, srcComponent=190)
+    mav = dialect.mavlink().MAVLink(None, srcSystem=255, srcComponent=190)
     mc = MissionControl(w, mav, lambda *a, **k: None)
     mc._play_until(1)
     assert not [r for r in mc.log if r["event"] == "event_not_played"]

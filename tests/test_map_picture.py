@@ -1,4 +1,4 @@
-"""The map picture (scenarios/map_picture.py) and its command `sm2p map` (scenarios/commands.py)."""
+"""The map picture (scenarios/map_picture.py) and its command `sm2p map` (planners/map_command.py)."""
 from __future__ import annotations
 
 import struct

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-import sm2p_dialect
+from companion import mavlink as dialect
 from test_sitl_tools import free_udp_port, stop_process, tool
 
 pytestmark = pytest.mark.slow
@@ -68,7 +68,7 @@ class MavProxy:
 
 
 def _read_tlog(path):
-    log = sm2p_dialect.connection(str(path))
+    log = dialect.connection(str(path))
     out = []
     while True:
         m = log.recv_match()
@@ -180,7 +180,7 @@ def test_mavproxy_param_module_and_the_sm2p_module(tmp_path):
 def _wait_until_ready(companion, port: int, timeout: float = 1200.0) -> None:
     """Stand in for the autopilot until the companion heartbeats ACTIVE (it compiles its planner first:
     minutes on a cold cache), so that mission control's uploads find it ready."""
-    probe = sm2p_dialect.connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
+    probe = dialect.connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
     try:
         deadline = time.monotonic() + timeout
         next_beat = 0.0

@@ -8,9 +8,9 @@ from collections import deque
 
 import pytest
 
-import sm2p_dialect
-from sm2p_dialect import mission_protocol as mp
-from sm2p_dialect.plan_items import (FENCE_POLYGON_EXCLUSION, MAV_CMD_NAV_LAND, FenceShape, decode_fence,
+from companion import mavlink as dialect
+from companion.mavlink import mission_protocol as mp
+from companion.mavlink.plan_items import (FENCE_POLYGON_EXCLUSION, MAV_CMD_NAV_LAND, FenceShape, decode_fence,
                                      decode_rally, decode_victims, fence_items, rally_items, validate_plan,
                                      victim_items)
 
@@ -31,7 +31,7 @@ class Wire:
     are predicates consulted for every message; one returning True eats it (and is used up)."""
 
     def __init__(self, a=GCS, b=COMPANION):
-        self.mod = sm2p_dialect.mavlink()
+        self.mod = dialect.mavlink()
         self.mav = {a: self.mod.MAVLink(None, *a), b: self.mod.MAVLink(None, *b)}
         self.parser = {a: self.mod.MAVLink(None), b: self.mod.MAVLink(None)}
         self.peer = {a: b, b: a}

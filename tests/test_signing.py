@@ -9,10 +9,10 @@ import time
 import pytest
 
 from companion_support import FakeAutopilot, running_companion
-from scenarios.errors import UserError
-from sm2p_dialect.mission_protocol import MISSION, PlanUploader, ProtocolTiming
-from sm2p_dialect.plan_items import victim_items
-from sm2p_dialect.signing import load_key, sign_outgoing
+from companion.mavlink.errors import InputError
+from companion.mavlink.mission_protocol import MISSION, PlanUploader, ProtocolTiming
+from companion.mavlink.plan_items import victim_items
+from companion.mavlink.signing import load_key, sign_outgoing
 from test_sitl_support import Client, running_sitl, world
 
 KEY = bytes(range(32))
@@ -25,7 +25,7 @@ def test_key_forms(tmp_path):
     f = tmp_path / "k.txt"
     f.write_text(KEY.hex() + "\n")
     assert load_key(f"@{f}") == KEY
-    with pytest.raises(UserError, match="--signing-key .*cannot read"):
+    with pytest.raises(InputError, match="--signing-key .*cannot read"):
         load_key(f"@{tmp_path / 'none'}")
 
 

@@ -10,8 +10,8 @@ import time
 
 import pytest
 
-from sm2p_dialect import mission_protocol as mp
-from sm2p_dialect.plan_items import FenceShape, decode_fence, decode_rally, decode_victims, fence_items, validate_plan
+from companion.mavlink import mission_protocol as mp
+from companion.mavlink.plan_items import FenceShape, decode_fence, decode_rally, decode_victims, fence_items, validate_plan
 from test_sitl_support import Client, running_sitl, world
 
 

@@ -13,7 +13,7 @@ import pytest
 from scenarios.helicopter import ALT, CEILING, EAST, FUEL, NORTH, SPEED, YAW, Action
 from scenarios.world import load_world
 from sim_bridge.aircraft import Aircraft, TruthConfig, segment_sphere_entry
-from sm2p_dialect.plan_items import FenceShape
+from companion.mavlink.plan_items import FenceShape
 from test_sitl_support import world
 
 

@@ -17,19 +17,19 @@ from importlib import resources
 
 import pytest
 
-import sm2p_dialect
+from companion import mavlink as dialect
 from scenarios.world import load_world
 from sim_bridge.mission_control import MissionControl
 from sim_bridge.mission_control_cli import run_mission_control
 from sim_bridge.outcome import EXIT_MISSION_FAILED
 from sim_bridge.run import RunOptions, execute, prepare
-from sm2p_dialect import mission_protocol as mp
-from sm2p_dialect.plan_items import decode_fence, read_qgc_wpl
+from companion.mavlink import mission_protocol as mp
+from companion.mavlink.plan_items import decode_fence, read_qgc_wpl
 from test_sitl_support import running_sitl, world
 
 
 def tcp_client(port: int, system: int, component: int):
-    conn = sm2p_dialect.connection(f"tcp:127.0.0.1:{port}", source_system=system, source_component=component)
+    conn = dialect.connection(f"tcp:127.0.0.1:{port}", source_system=system, source_component=component)
     conn.mav.heartbeat_send(18, 8, 0, 0, 4)
     return conn
 
@@ -117,7 +117,7 @@ def test_declared_zone_event_is_uploaded_as_a_polygon(tmp_path):
     path = tmp_path / "declared.toml"
     path.write_text(text)
     w = load_world(str(path))
-    mod = sm2p_dialect.mavlink()
+    mod = dialect.mavlink()
     mav = mod.MAVLink(None, 255, 190)
     sent = []
     control = MissionControl(w, mav, sent.append)
@@ -176,10 +176,10 @@ def test_sigterm_writes_the_partial_outcome_with_143(tmp_path):
 def test_a_datagram_ending_inside_a_frame_cannot_swallow_the_next():
     """UDP carries whole frames: a truncated frame (here one announcing a 255-byte payload) is
     dropped at the end of its datagram, and the next datagram's frames are read whole."""
-    from sm2p_dialect.links import UdpInPort
-    from sm2p_dialect.router import Router
+    from companion.mavlink.links import UdpInPort
+    from companion.mavlink.router import Router
 
-    mod = sm2p_dialect.mavlink()
+    mod = dialect.mavlink()
     router = Router(mod, 1, 1)
     port = UdpInPort("127.0.0.1", 0)
     router.add(port)

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-import sm2p_dialect
+from companion import mavlink as dialect
 from scenarios.world import load_world
 from sim_bridge.run import RunOptions, prepare
 
@@ -55,7 +55,7 @@ class Client:
 
     def __init__(self, port: int | None, system: int = 1, component: int = 191):
         url = f"udpout:127.0.0.1:{port}" if port is not None else "udpin:127.0.0.1:0"
-        self.conn = sm2p_dialect.connection(url, source_system=system, source_component=component)
+        self.conn = dialect.connection(url, source_system=system, source_component=component)
         self.mav = self.conn.mav
         self.port = self.conn.port.getsockname()[1]
         self.url = f"udpout:127.0.0.1:{self.port}"

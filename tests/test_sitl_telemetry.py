@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 
-import sm2p_dialect
+from companion import mavlink as dialect
 from test_sitl_support import Client, close_deg, running_sitl, world
 
 GPI, ATTITUDE, HOME, SYS_STATUS, SYSTEM_TIME = 33, 30, 242, 1, 2
@@ -124,7 +124,7 @@ def test_request_message_and_denials(tmp_path):
             assert version.capabilities & 8192 and version.capabilities & 4       # MAVLink 2, MISSION_INT
             c.command(REQUEST_MESSAGE, 9999)                       # a message we cannot produce
             assert c.ack_for(REQUEST_MESSAGE).result == 2          # DENIED
-            c.command(SET_INTERVAL, sm2p_dialect.MSG_ID_ADVICE, 100_000)
+            c.command(SET_INTERVAL, dialect.MSG_ID_ADVICE, 100_000)
             assert c.ack_for(SET_INTERVAL).result == 2
             c.command(400, 1)                                      # COMPONENT_ARM_DISARM: not ours
             ack = c.ack_for(400)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-import sm2p_dialect
+from companion import mavlink as dialect
 from sim_bridge.outcome import EXIT_MISSION_FAILED, EXIT_SUCCESS
 from sim_bridge.run import RunOptions, execute, prepare
 from test_sitl_support import Client, running_sitl, world
@@ -78,7 +78,7 @@ def test_exit_codes_outcome_json_and_tlog(tmp_path):
     short = json.loads((tmp_path / "short.json").read_text())
     assert (short["outcome"], short["cause"], short["steps"]) == ("failure", "step_limit", 30)
     # The tlog holds every packet, readable with the SM2P dialect.
-    log = sm2p_dialect.connection(str(tmp_path / "short.tlog"))
+    log = dialect.connection(str(tmp_path / "short.tlog"))
     counts = {}
     stamps = []
     while (m := log.recv_match()) is not None:

@@ -6,16 +6,16 @@ from __future__ import annotations
 
 import json
 
-import sm2p_dialect
+from companion import mavlink as dialect
 from companion_support import FakeAutopilot, running_companion
 from sim_bridge.mission_control import MissionControl
-from sm2p_dialect.plan_items import decode_victims, victim_items, victim_label
+from companion.mavlink.plan_items import decode_victims, victim_items, victim_label
 from test_sitl_support import world
 
 
 def test_mission_controls_plan_carries_each_victims_own_number():
     w = world("3")
-    mc = MissionControl(w, sm2p_dialect.mavlink().MAVLink(None), lambda msg: None)
+    mc = MissionControl(w, dialect.mavlink().MAVLink(None), lambda msg: None)
     mc.announced = [v for v in w.victims if v.announced_step == 0]
     first = decode_victims(mc._mission())
     assert [victim_label(v) for v in first] == ["Victim #2 (item 0)"]        # not "Victim #1"

@@ -3,14 +3,14 @@ imported until a command runs)."""
 from __future__ import annotations
 
 import json
-import os
 import sys
 import tempfile
 import time
 
-from planners.cli_types import positive_float as _positive_float
-from planners.cli_types import positive_int as _positive_int
+from scenarios.cli_types import positive_float as _positive_float
+from scenarios.cli_types import positive_int as _positive_int
 from scenarios.errors import UserError
+from scenarios.machine import load_1min, machine_info
 
 
 def _add_run_args(p, scenarios_default: str, graphs_default: int, runs_default: int) -> None:
@@ -164,7 +164,7 @@ def run_bench(args) -> int:
 
     if args.budget is None and args.budgets is None and args.episodes is None:
         args.episodes = args.bench_default_episodes
-    load0 = os.getloadavg()[0]
+    load0 = load_1min()
     with tempfile.TemporaryDirectory(prefix="sm2p-bench-campaign-") as d:
         args.out = d
         plan = plan_from_args(args)
@@ -196,6 +196,6 @@ def run_bench(args) -> int:
             "elapsed_s": round(elapsed, 1), "cluster_start_s": round(outcome.cluster_s, 1),
             "prepare_s": round(max((p["seconds"] for p in outcome.prepared), default=0.0), 1),
             "total_s": round(time.perf_counter() - t0, 1),
-            "load_1min": [round(load0, 2), round(os.getloadavg()[0], 2)]}
+            "load_1min": [load0, load_1min()], "machine": machine_info()}
     print(json.dumps(line))
     return 0

@@ -294,7 +294,7 @@ def tlog_track(path: Path, scenario: str) -> list[list[float]]:
     A step is dated by the autopilot's time_boot_ms (step k = time_boot_ms // 5000, the MAVLink
     contract): the SITL sends SIM_STATE once a step, right after the step's first samples. Steps at
     rest repeat a position and count all the same (a de-duplication of equal points lost them)."""
-    import sm2p_dialect
+    from companion import mavlink as dialect
     from companion.telemetry import MS_PER_STEP
     from scenarios.geodesy import LocalFrame
     from scenarios.scenario import load_scenario
@@ -302,7 +302,7 @@ def tlog_track(path: Path, scenario: str) -> list[list[float]]:
     if not path.is_file():
         return []
     frame = LocalFrame.for_bounds(load_scenario(scenario).map.bounds())
-    conn = sm2p_dialect.connection(str(path))
+    conn = dialect.connection(str(path))
     truth: dict[int, tuple] = {}
     reported: dict[int, tuple] = {}
     step = None

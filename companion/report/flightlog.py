@@ -19,9 +19,9 @@ import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import sm2p_dialect
-from sm2p_dialect.mission_protocol import FENCE, MISSION, RALLY, PlanItem
-from sm2p_dialect.plan_items import decode_fence, decode_rally, decode_victims, victim_label
+from companion import mavlink as dialect
+from companion.mavlink.mission_protocol import FENCE, MISSION, RALLY, PlanItem
+from companion.mavlink.plan_items import decode_fence, decode_rally, decode_victims, victim_label
 
 STEP_MS = 5000
 COMPANION_COMPONENT = 191
@@ -164,7 +164,7 @@ def read_flight_log(path: str | Path) -> FlightLog:
     """Read a tlog; raises ValueError when the file is not a tlog at all."""
     path = Path(path)
     log = FlightLog(path)
-    mod = sm2p_dialect.mavlink()
+    mod = dialect.mavlink()
     data = path.read_bytes()
     if len(data) < 9:
         raise ValueError(f"{path}: empty or not a tlog")

@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import contextlib
 import io
-import os
-import platform
 import random
 import time
 from dataclasses import dataclass
@@ -25,6 +23,7 @@ from planners.abt import ABTConfig, ABTPlanner, Budget
 from planners.benchmarks.rocksample import RockSample
 from planners.pomdp.belief import ParticleBelief, SIRUpdater
 from planners.pomdp.simulate import run_episode
+from scenarios.machine import load_1min, machine_info
 
 
 @dataclass(frozen=True)
@@ -44,13 +43,8 @@ Section = Callable[[AbtBenchOptions], dict]
 def machine_section(options: AbtBenchOptions) -> dict:
     import numba
 
-    return {
-        "platform": platform.platform(),
-        "cpu_count": os.cpu_count(),
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "numba": numba.__version__,
-    }
+    return {"machine": machine_info(), "load_1min": load_1min(), "numpy": np.__version__,
+            "numba": numba.__version__}
 
 
 def abt_config(options: AbtBenchOptions) -> ABTConfig:

@@ -27,6 +27,7 @@ import numpy as np
 
 from planners.benchmarks.bench_runs import RunKey, RunRecord, problem_of, prior_start_value, run_one
 from planners.benchmarks.suite import PROBLEMS
+from scenarios.machine import machine_info
 
 
 @dataclass(frozen=True)
@@ -187,9 +188,7 @@ def problem_line(name: str, options: PomdpBenchOptions, records: list[RunRecord]
 
 
 def machine() -> str:
-    """The CPU and its logical count, as `planners.roadmap.bench.machine` reads them."""
-    from planners.roadmap.bench import machine as machine_info
-
+    """The CPU and its logical count (the bench lines since 2026-12-17 carry it as this string)."""
     info = machine_info()
     return f"{info['cpu']}, {info['cores']} logical CPUs"
 

@@ -31,7 +31,7 @@ from planners.heli.config import (S_ACCEL, S_ALT_TOL, S_CLIMB, S_CREEP, S_CRUISE
                                   S_TURN,
                                   S_VMAX, S_ZONE_KEEP)
 from scenarios.jit import FASTMATH
-from scenarios.lz_locator import _row_at
+from scenarios.lz_locator import row_at
 from scenarios.no_fly import zone_clearance_one
 from scenarios.terrain import bilinear_at
 
@@ -50,7 +50,7 @@ def over_zone(lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, n, e):
     """Is (n, e) over the zone(s) of a landing-zone locator (scenarios.lz_locator arrays)?"""
     if ltri.shape[0] == 0:
         return False
-    return _row_at(e, n, lx0, ly0, 1.0 / lcell, lnx, lny, lstart, ltri, lxy) >= 0
+    return row_at(e, n, lx0, ly0, 1.0 / lcell, lnx, lny, lstart, ltri, lxy) >= 0
 
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")

@@ -19,11 +19,18 @@ class ParticleBelief:
     deprived: bool = False  # the last observation had zero likelihood under every particle
 
 
-def systematic_resample(weights: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
-    """Indices of `n` draws with low variance (one uniform offset)."""
+def systematic_resample(weights: np.ndarray, rng: np.random.Generator, n: int | None = None) -> np.ndarray:
+    """Indices of `n` draws (default: as many as weights) with low variance, one uniform offset: the
+    same indices as filterpy's systematic resampler for the same offset."""
+    n = weights.shape[0] if n is None else n
+    return systematic_indices(weights, (rng.random() + np.arange(n)) / n)
+
+
+def systematic_indices(weights: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """Index j of each position: the first j with cumsum(weights)[j] > position (filterpy's rule),
+    clipped to the last particle when rounding leaves the total sum a hair below 1."""
     cumulative = np.cumsum(weights)
     cumulative /= cumulative[-1]
-    positions = (rng.random() + np.arange(n)) / n
     return np.minimum(np.searchsorted(cumulative, positions, side="right"), weights.shape[0] - 1)
 
 
@@ -55,7 +62,7 @@ class SIRUpdater:
         total = weights.sum()
         if not total > 0 or not np.isfinite(total):
             return ParticleBelief(predicted.states, predicted.terminal, deprived=True)
-        pick = systematic_resample(weights, self.num_particles, rng)
+        pick = systematic_resample(weights, rng, self.num_particles)
         return ParticleBelief(predicted.states[pick], predicted.terminal[pick])
 
     def update(self, belief: ParticleBelief, action: int, observation: np.ndarray,

@@ -13,13 +13,13 @@ scenarios' victims). The SSP numbers come from `planners.ssp.benchmark.mission_b
 """
 from __future__ import annotations
 
-import os
-import platform
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from scenarios.machine import load_1min, machine_info
 
 REPO = Path(__file__).resolve().parents[2]
 REAL_TERRAIN = REPO.parent / "shared" / "data" / "corsica_terrain" / "corsica_lonlat.obj"
@@ -33,20 +33,6 @@ class MissionBenchOptions:
     ssipp_budget_s: float = 60.0
     victim_announce_step: int = 20
     step_s: float = 5.0
-
-
-def machine() -> dict:
-    model = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    return {"cpu": model, "cores": os.cpu_count(), "python": platform.python_version(),
-            "load_avg_1min": round(load, 2)}
 
 
 def choose_terrain(flag: str | None) -> tuple[str | None, str]:
@@ -170,7 +156,8 @@ def run_mission_bench(options: MissionBenchOptions) -> dict:
         "world_load_s": round(load_s, 3),
         "compile_s": round(bench1.get("compile_s", 0.0) + bench3.get("compile_s", 0.0), 3),
         "roadmap_seed": options.seed,
-        "machine": machine(),
+        "load_1min": load_1min(),
+        "machine": machine_info(),
     }
 
 

@@ -4,24 +4,12 @@ Heavy imports (OMPL, numba kernels, the world) happen inside the handlers so `sm
 """
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
 
-from planners.cli_types import positive_int
-
+from scenarios.cli_types import positive_float, positive_int
 from scenarios.errors import UserError
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {value}")
-    return value
 
 
 def _terrain_flag(p) -> None:
@@ -38,15 +26,15 @@ def register(subparsers, bench) -> None:
     b = sub.add_parser("build", help="build a roadmap for a scenario and save it (.npz)")
     b.add_argument("--scenario", default="1", metavar="N", help="1, 2, 3 or a scenario .toml (default 1)")
     b.add_argument("--seed", type=int, default=0, help="seed of the samples: each seed gives another graph")
-    b.add_argument("--seconds", type=_positive_float, default=60.0, metavar="T",
+    b.add_argument("--seconds", type=positive_float, default=60.0, metavar="T",
                    help="time budget of the whole build (default 60)")
     _terrain_flag(b)
     b.add_argument("--out", required=True, metavar="FILE.npz", help="where to save the roadmap")
     b.add_argument("--engine", choices=("python", "ompl"), default="python",
                    help="spanner engine: the criteria implemented here (python), or ompl.geometric.SPARS when "
                         "the installed OMPL binds it")
-    b.add_argument("--visibility", type=_positive_float, metavar="M", help="visibility radius delta in metres")
-    b.add_argument("--stretch", type=_positive_float, metavar="T", help="stretch factor t (> 1)")
+    b.add_argument("--visibility", type=positive_float, metavar="M", help="visibility radius delta in metres")
+    b.add_argument("--stretch", type=positive_float, metavar="T", help="stretch factor t (> 1)")
     b.add_argument("--dense-milestones", type=positive_int, metavar="N", help="PRM* milestones at most")
     b.add_argument("--max-failures", type=positive_int, metavar="M", help="stop after M consecutive useless samples")
     b.set_defaults(func=run_build)
@@ -62,10 +50,10 @@ def register(subparsers, bench) -> None:
     m.add_argument("--terrain", metavar="FILE",
                    help="terrain file; default: the real Corsica mesh beside the repository when present, else "
                         "the embedded terrain")
-    m.add_argument("--seconds", type=_positive_float, default=60.0, metavar="T",
+    m.add_argument("--seconds", type=positive_float, default=60.0, metavar="T",
                    help="roadmap build budget (default 60)")
     m.add_argument("--seed", type=int, default=0, help="roadmap seed (default 0)")
-    m.add_argument("--ssipp-budget", type=_positive_float, default=60.0, metavar="S",
+    m.add_argument("--ssipp-budget", type=positive_float, default=60.0, metavar="S",
                    help="time budget of each Labelled SSiPP run (default 60)")
     m.set_defaults(func=run_bench_mission)
 

@@ -1,4 +1,4 @@
-"""argparse value types shared by the planners' subcommands (argparse names the flag in its one-line error)."""
+"""argparse value types shared by every layer's subcommands (argparse names the flag in its one-line error)."""
 from __future__ import annotations
 
 import argparse
@@ -42,4 +42,12 @@ def probability(text: str) -> float:
     value = _number(text)
     if not 0.0 < value < 1.0:
         raise argparse.ArgumentTypeError(f"must be in (0, 1), got {text}")
+    return value
+
+
+def rate(text: str) -> float:
+    """A probability that may be 0 but not 1 (a deviation rate: how often something happens)."""
+    value = _number(text)
+    if not 0.0 <= value < 1.0:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1), got {text}")
     return value

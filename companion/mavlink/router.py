@@ -16,8 +16,8 @@ from __future__ import annotations
 import select
 import time
 
-from sm2p_dialect.links import Port, TcpServer
-from sm2p_dialect.signing import check_incoming, is_signature_refusal, protected_ids, sign_outgoing
+from companion.mavlink.links import Port, TcpServer
+from companion.mavlink.signing import check_incoming, is_signature_refusal, protected_ids, sign_outgoing
 
 _MAVLINK1_HEADER_AND_CRC = 6 + 2
 

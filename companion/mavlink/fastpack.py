@@ -13,7 +13,7 @@ from __future__ import annotations
 import operator
 import struct
 
-from sm2p_dialect.signing import sign_frame
+from companion.mavlink.signing import sign_frame
 
 _HEADER = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")

@@ -1,8 +1,8 @@
 """The SM2P MAVLink dialect (sm2p.xml: common.xml plus the project's messages) and a connection helper.
 
-    import sm2p_dialect
-    mav = sm2p_dialect.mavlink()          # the generated pymavlink module (MAVLink 2)
-    conn = sm2p_dialect.connection("udpin:127.0.0.1:14550", source_system=1, source_component=191)
+    from companion import mavlink as dialect
+    mav = dialect.mavlink()          # the generated pymavlink module (MAVLink 2)
+    conn = dialect.connection("udpin:127.0.0.1:14550", source_system=1, source_component=191)
     conn.mav.sm2p_advice_send(...)
 
 Messages (ids in the project's private range 27700-27799; fields and units documented in sm2p.xml):
@@ -13,23 +13,26 @@ Messages (ids in the project's private range 27700-27799; fields and units docum
 from __future__ import annotations
 
 from functools import lru_cache
+from pathlib import Path
 from types import ModuleType
 
-from sm2p_dialect.generate import XML_PATH, DialectError
+from companion.mavlink.errors import DialectError, InputError
+
+XML_PATH = Path(__file__).with_name("sm2p.xml")
 
 MSG_ID_ADVICE = 27700
 MSG_ID_CLOUD_CEILING = 27701
 MSG_ID_PILOT_REPORT = 27702
 PRIVATE_ID_RANGE = range(27700, 27800)
 
-__all__ = ["mavlink", "connection", "XML_PATH", "DialectError", "MSG_ID_ADVICE", "MSG_ID_CLOUD_CEILING",
+__all__ = ["mavlink", "connection", "XML_PATH", "DialectError", "InputError", "MSG_ID_ADVICE", "MSG_ID_CLOUD_CEILING",
            "MSG_ID_PILOT_REPORT", "PRIVATE_ID_RANGE"]
 
 
 @lru_cache(maxsize=1)
 def mavlink() -> ModuleType:
     """The generated dialect module (generated into the cache on first use, then imported)."""
-    from sm2p_dialect.generate import load
+    from companion.mavlink.generate import load
 
     return load()
 

@@ -1,6 +1,7 @@
 """Generate the SM2P dialect module with pymavlink's mavgen, once, into the on-disk cache.
 
-The generated Python module is written under `scenarios.cache.cache_dir()/mavlink/` (never into
+The generated Python module is written under `$SM2P_CACHE_DIR/mavlink/` (else `~/.cache/sm2p/mavlink/`,
+the rule of `scenarios.cache.cache_dir`, read here because this layer imports nothing else of ours; never into
 site-packages nor into the repository's tracked files), named after a hash of everything it is made
 from: our XML, the XML files it includes (pymavlink's common.xml and its includes) and the pymavlink
 version. A changed XML or a pymavlink upgrade therefore regenerates it; two processes generating at the
@@ -23,16 +24,21 @@ from types import ModuleType
 import pymavlink
 from pymavlink.generator import mavgen, mavparse
 
-from scenarios.cache import cache_dir
+from companion.mavlink import XML_PATH
+from companion.mavlink.errors import DialectError
 
 DIALECT_NAME = "sm2p"
-XML_PATH = Path(__file__).with_name("sm2p.xml")
 PYMAVLINK_XML_DIR = Path(pymavlink.__file__).parent / "dialects" / "v20"
 _INCLUDE = re.compile(r"<include>\s*([^<\s]+)\s*</include>")
 
 
-class DialectError(RuntimeError):
-    """The dialect XML could not be turned into a module (invalid XML, missing include)."""
+def cache_root() -> Path:
+    """`$SM2P_CACHE_DIR`, else `~/.cache/sm2p` (the project's cache; a test pins it equal to
+    `scenarios.cache.cache_dir()`)."""
+    root = os.environ.get("SM2P_CACHE_DIR")
+    path = Path(root) if root else Path.home() / ".cache" / "sm2p"
+    path.mkdir(parents=True, exist_ok=True)
+    return path
 
 
 def _include_closure(xml: Path) -> list[Path]:
@@ -61,7 +67,7 @@ def source_hash(xml: Path = XML_PATH) -> str:
 
 
 def module_path(xml: Path = XML_PATH) -> Path:
-    return cache_dir() / "mavlink" / f"{DIALECT_NAME}_{source_hash(xml)}.py"
+    return cache_root() / "mavlink" / f"{DIALECT_NAME}_{source_hash(xml)}.py"
 
 
 def generate(xml: Path, out: Path) -> None:
@@ -99,7 +105,7 @@ def load(xml: Path = XML_PATH) -> ModuleType:
     path = module_path(xml)
     if not path.exists():
         generate(xml, path)
-    name = f"sm2p_dialect._generated_{path.stem}"
+    name = f"companion.mavlink._generated_{path.stem}"
     if name in sys.modules:
         return sys.modules[name]
     spec = importlib.util.spec_from_file_location(name, path)

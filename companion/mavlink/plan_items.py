@@ -22,9 +22,7 @@ import math
 import re
 from dataclasses import dataclass
 
-import numpy as np
-
-from sm2p_dialect.mission_protocol import (ACCEPTED, FENCE, GLOBAL_FRAMES, MISSION, RALLY, UNSUPPORTED, PlanItem,
+from companion.mavlink.mission_protocol import (ACCEPTED, FENCE, GLOBAL_FRAMES, MISSION, RALLY, UNSUPPORTED, PlanItem,
                                            renumber)
 
 MAV_FRAME_GLOBAL = 0
@@ -159,22 +157,6 @@ def validate_fence(items) -> int:
     except PlanError as exc:
         return exc.result
     return ACCEPTED
-
-
-def fence_zones(shapes, frame) -> list:
-    """The exclusion areas of a decoded fence as no-fly zones of the local frame (all altitudes: fence
-    items carry none), named "fence circle k" / "fence polygon k" in upload order."""
-    from scenarios.no_fly import NoFlyZone
-
-    zones = []
-    for k, shape in enumerate([s for s in shapes if s.exclusion], start=1):
-        n, e = frame.to_local([p[0] for p in shape.points], [p[1] for p in shape.points])
-        n, e = np.atleast_1d(n), np.atleast_1d(e)
-        if shape.kind == "circle":
-            zones.append(NoFlyZone(f"fence circle {k}", centre=(float(n[0]), float(e[0])), radius=shape.radius_m))
-        else:
-            zones.append(NoFlyZone(f"fence polygon {k}", outline=tuple(zip(n.tolist(), e.tolist()))))
-    return zones
 
 
 def decode_victims(items) -> list[Victim]:

@@ -20,7 +20,7 @@ import struct
 import time
 from pathlib import Path
 
-from scenarios.errors import UserError
+from companion.mavlink.errors import InputError
 
 SIGNING_EPOCH_UNIX = 1420070400
 SIGNING_ENV = "SM2P_SIGNING_KEY"
@@ -31,17 +31,17 @@ PROTECTED_NAMES = frozenset({
 
 
 def load_key(text: str, flag: str = "--signing-key") -> bytes:
-    """The 32-byte secret of a key text (see the module docstring); UserError naming `flag` if unusable."""
+    """The 32-byte secret of a key text (see the module docstring); InputError naming `flag` if unusable."""
     if text.startswith("@"):
         path = Path(text[1:])
         try:
             text = path.read_text(encoding="utf-8").strip()
         except OSError as exc:
-            raise UserError(f"{flag} {path}: cannot read ({exc.strerror})") from None
+            raise InputError(f"{flag} {path}: cannot read ({exc.strerror})") from None
         except UnicodeDecodeError:
-            raise UserError(f"{flag} {path}: not a text file") from None
+            raise InputError(f"{flag} {path}: not a text file") from None
     if not text:
-        raise UserError(f"{flag}: the key is empty")
+        raise InputError(f"{flag}: the key is empty")
     if len(text) == 64 and all(c in "0123456789abcdefABCDEF" for c in text):
         return bytes.fromhex(text)
     return hashlib.sha256(text.encode("utf-8")).digest()   # a passphrase

@@ -18,7 +18,7 @@ import socket
 import time
 from collections import deque
 
-from scenarios.errors import UserError
+from companion.mavlink.errors import InputError
 
 _URL = re.compile(r"^(udpin|udpout|udp|tcpin|tcp)(?:://|:)([^:/]*):(\d+)$")
 TCP_BACKLOG_LIMIT = 4 << 20   # bytes queued for a slow TCP client before it is dropped
@@ -27,14 +27,14 @@ UDP_BATCH_BYTES = 1400        # telemetry packets of one instant share a datagra
 
 
 def _listening_socket(kind: int, host: str, port: int, name: str) -> socket.socket:
-    """A non-blocking socket bound to (host, port) (all interfaces when host is empty); UserError if not."""
+    """A non-blocking socket bound to (host, port) (all interfaces when host is empty); InputError if not."""
     sock = socket.socket(socket.AF_INET, kind)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
     try:
         sock.bind((host or "0.0.0.0", port))
     except OSError as exc:
         sock.close()
-        raise UserError(f"--endpoint {name}: cannot bind ({exc.strerror})") from None
+        raise InputError(f"--endpoint {name}: cannot bind ({exc.strerror})") from None
     sock.setblocking(False)
     return sock
 
@@ -373,7 +373,7 @@ class MavutilPort(Port):
         try:
             self.conn = mavutil.mavlink_connection(url, autoreconnect=True)
         except Exception as exc:  # pymavlink raises many kinds for a bad device
-            raise UserError(f"--endpoint {url}: cannot open ({exc})") from None
+            raise InputError(f"--endpoint {url}: cannot open ({exc})") from None
         self.errors = 0
 
     def fileno(self):
@@ -399,18 +399,18 @@ class MavutilPort(Port):
 
 
 def parse_endpoint(url: str, flag: str = "--endpoint") -> tuple[str, str, int] | None:
-    """(kind, host, port) of a network URL, None for a device path; UserError naming the flag if bad."""
+    """(kind, host, port) of a network URL, None for a device path; InputError naming the flag if bad."""
     m = _URL.match(url.strip())
     if not m:
         if url.startswith(("udp", "tcp")):
-            raise UserError(f"{flag} {url}: expected udpin:HOST:PORT, udpout:HOST:PORT, tcpin:HOST:PORT or "
+            raise InputError(f"{flag} {url}: expected udpin:HOST:PORT, udpout:HOST:PORT, tcpin:HOST:PORT or "
                             "tcp:HOST:PORT")
         return None
     kind, host, port = m.group(1), m.group(2), int(m.group(3))
     if port > 65535:
-        raise UserError(f"{flag} {url}: port must be 0..65535")
+        raise InputError(f"{flag} {url}: port must be 0..65535")
     if port == 0 and kind in ("udpout", "tcp"):
-        raise UserError(f"{flag} {url}: {kind} needs the peer's port")
+        raise InputError(f"{flag} {url}: {kind} needs the peer's port")
     return kind, host, port
 
 
@@ -418,10 +418,10 @@ def open_endpoint(url: str, flag: str = "--endpoint"):
     """A Port or a TcpServer for one URL (`flag` names the option it came from in errors)."""
     try:
         return _open(url, flag)
-    except UserError as exc:
+    except InputError as exc:
         if flag == "--endpoint":
             raise
-        raise UserError(str(exc).replace("--endpoint", flag, 1)) from None
+        raise InputError(str(exc).replace("--endpoint", flag, 1)) from None
 
 
 def _open(url: str, flag: str):
