@@ -171,33 +171,46 @@ def run_fly(args) -> int:
     try:
         summary = session.run(until=lambda: proc.poll() is not None)   # warms up first, signals handled
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT if session.stop_reason == "SIGINT" else signal.SIGTERM)
-            try:
-                proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        _stop_sitl(proc, session.stop_reason)
     code = proc.returncode
-    outcome_path = out_dir / f"{name}.json"
-    try:
-        outcome = json.loads(outcome_path.read_text())
-    except (OSError, ValueError):
-        outcome = {"outcome": "unknown", "detail": f"the SITL wrote no outcome (exit {code})"}
-    line = {"command": "fly", "scenario": world.scenario.name, "seed": seed,
-            **{k: outcome.get(k) for k in ("outcome", "cause", "detail", "steps")},
-            "discounted_reward": (outcome.get("reward") or {}).get("discounted"),
-            "landing_bonus_discounted": (outcome.get("reward") or {}).get("landing_bonus_discounted"),
-            "picked_up": outcome.get("victims_picked_up"), "wall_time_s": outcome.get("wall_time_s"),
-            **{k: summary.get(k) for k in MISSION_REPORT},
-            "signed": bool(key_text), "sitl_mavlink": outcome.get("mavlink"),
-            "companion": _short(summary), "outcome_file": str(outcome_path),
-            "tlogs": [str(out_dir / f"{name}.tlog"), str(session.tlog_path)]}
+    line = _fly_line(world, seed, out_dir, name, code, summary, session, signed=bool(key_text))
     line["report"] = _fly_report(out_dir / f"{name}.tlog", out_dir, args, world)
     print(json.dumps(line))
     if session.stop_reason:
         return {"SIGINT": 130, "SIGTERM": 143}[session.stop_reason]
     return code if code in (0, 3, 130, 143) else 1
+
+
+def _stop_sitl(proc, stop_reason: str | None) -> None:
+    """The SITL ignores the terminal's Ctrl-C: stop it with the signal the companion got (SIGTERM when
+    the companion ended on its own), so that it writes its partial outcome; kill it after 20 s."""
+    if proc.poll() is not None:
+        return
+    proc.send_signal(signal.SIGINT if stop_reason == "SIGINT" else signal.SIGTERM)
+    try:
+        proc.wait(timeout=20)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
+def _fly_line(world, seed: int, out_dir: Path, name: str, code: int, summary: dict, session, signed: bool) -> dict:
+    """`sm2p fly`'s JSON line: the SITL's outcome file (or why there is none), the mission report, the
+    companion's summary and the files written."""
+    outcome_path = out_dir / f"{name}.json"
+    try:
+        outcome = json.loads(outcome_path.read_text())
+    except (OSError, ValueError):
+        outcome = {"outcome": "unknown", "detail": f"the SITL wrote no outcome (exit {code})"}
+    return {"command": "fly", "scenario": world.scenario.name, "seed": seed,
+            **{k: outcome.get(k) for k in ("outcome", "cause", "detail", "steps")},
+            "discounted_reward": (outcome.get("reward") or {}).get("discounted"),
+            "landing_bonus_discounted": (outcome.get("reward") or {}).get("landing_bonus_discounted"),
+            "picked_up": outcome.get("victims_picked_up"), "wall_time_s": outcome.get("wall_time_s"),
+            **{k: summary.get(k) for k in MISSION_REPORT},
+            "signed": signed, "sitl_mavlink": outcome.get("mavlink"),
+            "companion": _short(summary), "outcome_file": str(outcome_path),
+            "tlogs": [str(out_dir / f"{name}.tlog"), str(session.tlog_path)]}
 
 
 def _sitl_argv(args, seed: int, port: int, out_dir: Path, name: str, realtime: bool) -> list[str]:
@@ -267,6 +280,17 @@ def run_replay(args) -> int:
 
 
 def register(subparsers, bench) -> None:
+    _register_fly(subparsers)
+    _register_companion(subparsers)
+    _register_replay(subparsers)
+    _register_benches(bench)
+    # The evaluation campaigns (companion/campaign): `sm2p campaign` and `sm2p bench campaign`.
+    from companion.campaign.cli import register as register_campaign
+
+    register_campaign(subparsers, bench)
+
+
+def _register_fly(subparsers) -> None:
     p = subparsers.add_parser(
         "fly", help="the main job: fly a scenario end to end, SITL helicopter <-> companion over MAVLink",
         description="Fly one mission over MAVLink: the SITL helicopter (mission control, pilot model) in lockstep "
@@ -301,6 +325,8 @@ def register(subparsers, bench) -> None:
     _add_planning_args(p)
     p.set_defaults(func=run_fly, exit_without_teardown=True)
 
+
+def _register_companion(subparsers) -> None:
     c = subparsers.add_parser(
         "companion", help="the co-pilot attached to a MAVLink stream (component 191 of the vehicle's system)",
         description="Attach to an aircraft's MAVLink stream: latch its system id, ask for telemetry, take victims "
@@ -323,6 +349,8 @@ def register(subparsers, bench) -> None:
     _add_planning_args(c)
     c.set_defaults(func=run_companion)
 
+
+def _register_replay(subparsers) -> None:
     r = subparsers.add_parser(
         "replay", help="a recorded tlog through the companion again, its advice compared with the recorded one",
         description="Read a tlog (the SITL's or the companion's), latch the vehicle, take the recorded uploads and "
@@ -336,6 +364,8 @@ def register(subparsers, bench) -> None:
     _add_planning_args(r)
     r.set_defaults(func=run_replay)
 
+
+def _register_benches(bench) -> None:
     b = bench.add_parser("companion", help="observation-to-advice latency of the companion flying in real time")
     b.add_argument("--scenario", default="1")
     b.add_argument("--speedup", type=positive_float, default=5.0,
@@ -365,8 +395,3 @@ def register(subparsers, bench) -> None:
                    help="seconds the companion may take to heartbeat ACTIVE (cold caches compile; default 900)")
     f.add_argument("--out-dir", default="out", help="where the companion's tlog and summary go (default ./out)")
     f.set_defaults(func=run_bench_faults)
-
-    # The evaluation campaigns (companion/campaign): `sm2p campaign` and `sm2p bench campaign`.
-    from companion.campaign.cli import register as register_campaign
-
-    register_campaign(subparsers, bench)

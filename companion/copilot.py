@@ -38,7 +38,8 @@ import numpy as np
 
 from companion.advice import (FLAG_ABOVE_CEILING, FLAG_GOAL_CONDITIONS, FLAG_LANDING_MODEL,
                               FLAG_REPLANNING, FLAG_STALE, UINT16_MAX, Advice, advice_text, encode_advice)
-from companion.link import SEVERITY_CRITICAL, SEVERITY_INFO, SEVERITY_NOTICE, SEVERITY_WARNING, CompanionLink
+from companion.link import CompanionLink
+from companion.mavlink.enums import MAV_SEVERITY_CRITICAL, MAV_SEVERITY_INFO, MAV_SEVERITY_NOTICE, MAV_SEVERITY_WARNING
 from companion.params import GUIDES, REGIONS, SOLVERS
 from companion.telemetry import Observation, StepObserver
 from planners.belief import SIRBelief
@@ -312,10 +313,10 @@ class Copilot:
             self.stats.faults += 1
             self.link.health.report_fault(repr(exc))
             if isinstance(exc, PlannerThreadError):
-                self._warn(f"planner fault at k{k}: {exc.thread} {type(exc.original).__name__}", SEVERITY_CRITICAL)
+                self._warn(f"planner fault at k{k}: {exc.thread} {type(exc.original).__name__}", MAV_SEVERITY_CRITICAL)
                 self._recover_belief(exc, obs)
             else:
-                self._warn(f"planner fault at k{k}: {type(exc).__name__}", SEVERITY_CRITICAL)
+                self._warn(f"planner fault at k{k}: {type(exc).__name__}", MAV_SEVERITY_CRITICAL)
             self.stats.warnings.append(traceback.format_exc(limit=4))
             advice = self._fallback(obs)
         self._publish(advice)
@@ -442,7 +443,7 @@ class Copilot:
         self.agent.landed(victim)
         self.stats.pickups.append({"step": step, "victim": self.world.victims[victim].name})
         self.approach.touchdown(step)
-        self.link.statustext(SEVERITY_NOTICE, f"Pick-up: {self.world.victims[victim].name} on board")
+        self.link.statustext(MAV_SEVERITY_NOTICE, f"Pick-up: {self.world.victims[victim].name} on board")
         self.on_ground = True
         self._ground_belief(obs)
 
@@ -751,14 +752,14 @@ class Copilot:
         mission = (advice.mission_kind, advice.target_label)
         if mission != self._mission_said and advice.mission_kind != "none":
             words = {"move": "to", "deliver": "deliver to", "pickup": "pick-up", "give_up": "give up"}
-            link.statustext(SEVERITY_NOTICE, f"SM2P: mission k{advice.step}: "
+            link.statustext(MAV_SEVERITY_NOTICE, f"SM2P: mission k{advice.step}: "
                                              f"{words.get(advice.mission_kind, advice.mission_kind)} "
                                              f"{advice.target_label}".rstrip())
             self._mission_said = mission
         said = (advice.action, advice.mission_kind, advice.target_label)
         if advice.step % self.advice_every == 0 or said != self._advice_said:
             mean = advice.mean
-            link.statustext(SEVERITY_INFO, advice_text(advice, None if mean is None else (mean[0], mean[1])))
+            link.statustext(MAV_SEVERITY_INFO, advice_text(advice, None if mean is None else (mean[0], mean[1])))
             self._advice_said = said
         self.stats.advice_sent += 1
 
@@ -770,7 +771,7 @@ class Copilot:
                 "SM2P_REGION": float(REGIONS.index(o.region_mode)), "SM2P_DEV_MODEL": float(o.belief.deviation_prob),
                 "SM2P_SOLVER": float(SOLVERS.index(o.mission_solver)), "SM2P_GUIDE": float(GUIDES.index(o.guide_kind)),
                 "SM2P_ADV_RATE": float(self.advice_every), "SM2P_VERBOSE": float(getattr(self.link, "verbosity",
-                                                                                          SEVERITY_INFO))}
+                                                                                          MAV_SEVERITY_INFO))}
 
     def check_param(self, name: str, value: float) -> str | None:
         """The companion's own rules for a parameter value (the range is params.py's)."""
@@ -826,7 +827,8 @@ class Copilot:
                 self._rebuild_agent()
             elif reset:
                 self.agent.reset_planner()
-        self.link.statustext(SEVERITY_NOTICE, "SM2P: set " + ", ".join(f"{k[5:]}={v:g}" for k, v in changes.items()))
+        settings = ", ".join(f"{k[5:]}={v:g}" for k, v in changes.items())
+        self.link.statustext(MAV_SEVERITY_NOTICE, "SM2P: set " + settings)
         self.stats.param_changes.append({"changes": {k: float(v) for k, v in changes.items()}})
         return rebuild
 
@@ -839,7 +841,7 @@ class Copilot:
         b.particles = np.ascontiguousarray(b.particles[idx])
         b.log_weights = np.zeros(n)
 
-    def _warn(self, text: str, severity: int = SEVERITY_WARNING) -> None:
+    def _warn(self, text: str, severity: int = MAV_SEVERITY_WARNING) -> None:
         """A STATUSTEXT warning, the same text at most every 10 s (a bad stream repeats itself at 1 Hz);
         every occurrence still counts where it is counted. The copilot's clock: the log's in a replay, so
         a replay warns as the recorded run did."""

@@ -23,10 +23,10 @@ import numpy as np
 
 from companion.scripted_autopilot import ScriptedAutopilot
 from scenarios.helicopter import ALT, EAST, NORTH, SPEED, YAW, Action
+from companion.mavlink.enums import MAV_CMD_SET_MESSAGE_INTERVAL
 
 MS_PER_STEP = 5000
 GPI, ATTITUDE, SYS_STATUS, EXT_SYS_STATE = 33, 30, 1, 245
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
 LANDED_ON_GROUND, LANDED_IN_AIR = 1, 2
 FLOOR_M = 20.0
 

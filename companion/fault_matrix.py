@@ -18,10 +18,10 @@ import numpy as np
 from companion.scripted_autopilot import ScriptedAutopilot
 from companion.mavlink.mission_protocol import MISSION, PlanUploader
 from companion.mavlink.plan_items import victim_items
+from companion.mavlink.enums import MAV_CMD_REQUEST_MESSAGE
 
 INT32_MAX = 2**31 - 1
 MSG_SM2P_ADVICE = 27700
-MAV_CMD_REQUEST_MESSAGE = 512
 
 
 class Fault:

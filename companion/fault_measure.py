@@ -23,9 +23,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from companion import mavlink as dialect
+from companion.mavlink.enums import MAV_STATE_CRITICAL
 
 STALE = 2
-MAV_STATE_CRITICAL = 5
 _STAMP = struct.Struct(">Q")
 
 

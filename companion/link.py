@@ -36,21 +36,17 @@ from pathlib import Path
 from companion import mavlink as dialect
 from companion.mission_inbox import MissionInbox
 from companion.params import ParamServer
+from companion.mavlink.command_server import CommandReply, CommandServer
+from companion.mavlink.enums import (MAV_AUTOPILOT_INVALID, MAV_CMD_REQUEST_MESSAGE, MAV_CMD_SET_MESSAGE_INTERVAL,
+                                     MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_SEVERITY_INFO, MAV_SEVERITY_NOTICE,
+                                     MAV_SEVERITY_WARNING, MAV_STATE_ACTIVE, MAV_STATE_BOOT, MAV_STATE_CRITICAL,
+                                     MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER, MSG_ID_HEARTBEAT)
 from companion.mavlink.links import Port, open_endpoint
 from companion.mavlink.mission_protocol import ProtocolTiming
 from companion.mavlink.router import Router
 from companion.mavlink.tlog import TlogWriter
 
 COMPANION_COMPONENT = 191          # MAV_COMP_ID_ONBOARD_COMPUTER
-MAV_TYPE_GCS = 6
-MAV_TYPE_ONBOARD_CONTROLLER = 18
-MAV_AUTOPILOT_INVALID = 8
-MAV_STATE_BOOT, MAV_STATE_ACTIVE, MAV_STATE_CRITICAL = 1, 4, 5
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
-MAV_CMD_REQUEST_MESSAGE = 512
-MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_UNSUPPORTED = 0, 2, 3
-MSG_ID_HEARTBEAT = 0
-SEVERITY_CRITICAL, SEVERITY_WARNING, SEVERITY_NOTICE, SEVERITY_INFO = 2, 4, 5, 6
 STATUSTEXT_CHUNK = 50
 UINT8_MAX, INT8_MAX = 255, 127
 
@@ -158,6 +154,8 @@ class CompanionLink:
         self.mod = mod
         self.tlog = TlogWriter(config.tlog) if config.tlog is not None else None
         self.router = Router(mod, config.system or 0, COMPANION_COMPONENT, self.tlog, signing_key=config.signing_key)
+        self.commands = CommandServer(self.router.mav, self.router.send,
+                                      {MAV_CMD_REQUEST_MESSAGE: self._request_message})
         self.endpoints = []
         try:
             for url in config.endpoints:
@@ -199,7 +197,7 @@ class CompanionLink:
         self.last_advice = None
         # The parameter protocol (params.py): answered in this thread, applied by the decision loop.
         self.params = ParamServer(self.router.mav, self.router.send, self._statustext_now, log=self._log)
-        self.verbosity = SEVERITY_INFO          # the least severe STATUSTEXT sent (SM2P_VERBOSE)
+        self.verbosity = MAV_SEVERITY_INFO          # the least severe STATUSTEXT sent (SM2P_VERBOSE)
         self._text_id = 0
         self._started = time.monotonic()
         self._next_health = time.monotonic() + 1.0   # the first CPU load over a second at least
@@ -333,23 +331,15 @@ class CompanionLink:
         """Commands addressed to the companion get their COMMAND_ACK (the command protocol): it sends
         its last advice or its heartbeat on MAV_CMD_REQUEST_MESSAGE; anything else is unsupported."""
         self.stats["commands"] += 1
-        cmd = int(msg.command)
-        result = MAV_RESULT_UNSUPPORTED
-        reply = None
-        if cmd == MAV_CMD_REQUEST_MESSAGE:
-            wanted = int(msg.param1)
-            if wanted == self.mod.MAVLINK_MSG_ID_SM2P_ADVICE and self.last_advice is not None:
-                result, reply = MAV_RESULT_ACCEPTED, self.last_advice
-            elif wanted == MSG_ID_HEARTBEAT:
-                result, reply = MAV_RESULT_ACCEPTED, "heartbeat"
-            else:
-                result = MAV_RESULT_DENIED
-        self.router.send(self.router.mav.command_ack_encode(cmd, result, 0, 0, msg.get_srcSystem(),
-                                                            msg.get_srcComponent()))
-        if reply == "heartbeat":
-            self._heartbeat()
-        elif reply is not None:
-            self.router.send(reply)
+        self.commands.handle(msg)
+
+    def _request_message(self, msg) -> CommandReply:
+        wanted, advice = int(msg.param1), self.last_advice
+        if wanted == self.mod.MAVLINK_MSG_ID_SM2P_ADVICE and advice is not None:
+            return CommandReply(MAV_RESULT_ACCEPTED, lambda: self.router.send(advice))
+        if wanted == MSG_ID_HEARTBEAT:
+            return CommandReply(MAV_RESULT_ACCEPTED, self._heartbeat)
+        return CommandReply(MAV_RESULT_DENIED)
 
     def _health_status(self) -> None:
         """ONBOARD_COMPUTER_STATUS: the companion computer's CPU load per core (since the last report),
@@ -377,7 +367,7 @@ class CompanionLink:
         if refused <= self._refused_warned or now < self._next_refusal_warning:
             return
         names = ", ".join(sorted(self.router.refused_types)) or "messages"
-        self._statustext_now(SEVERITY_WARNING, f"SM2P: refused {refused - self._refused_warned} unsigned or badly "
+        self._statustext_now(MAV_SEVERITY_WARNING, f"SM2P: refused {refused - self._refused_warned} unsigned or badly "
                                                f"signed {names} ({refused} so far)")
         self._log("signature_refused", {"count": refused, "types": sorted(self.router.refused_types)})
         self._refused_warned = refused
@@ -399,7 +389,8 @@ class CompanionLink:
             text = f"SM2P: preparing: {stage}"
             self._next_boot_text = now + 10.0
         if stage is not None or self._boot_said is not None:
-            self.router.send(self.router.mav.statustext_encode(SEVERITY_NOTICE, text[:50].encode("ascii", "replace")))
+            text_bytes = text[:50].encode("ascii", "replace")
+            self.router.send(self.router.mav.statustext_encode(MAV_SEVERITY_NOTICE, text_bytes))
         self._boot_said = stage
 
     def _heartbeat(self) -> None:
@@ -430,7 +421,7 @@ class CompanionLink:
         self.stats["telemetry_rerequests"] = self.stats.get("telemetry_rerequests", 0) + 1
         self._log("telemetry_rerequested", {"silent_s": round(silent, 1), "autopilot_back": back is not None})
         what = f"autopilot back after {back:.0f} s" if back is not None else f"no position for {silent:.0f} s"
-        self._statustext_now(SEVERITY_WARNING, f"SM2P: {what}: asking for telemetry again")
+        self._statustext_now(MAV_SEVERITY_WARNING, f"SM2P: {what}: asking for telemetry again")
 
     def _request_intervals(self) -> None:
         """(Re-)send the one SET_MESSAGE_INTERVAL in flight, or start the next one."""

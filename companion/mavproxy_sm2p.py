@@ -20,7 +20,6 @@ import time
 from MAVProxy.modules.lib import mp_module
 
 COMPANION_COMPONENT = 191
-MSG_ID_ADVICE = 27700
 ACTIONS = ("ACCELERATE", "DECELERATE", "CLIMB", "DESCEND", "TURN LEFT", "TURN RIGHT", "HOLD", "LAND")
 MISSION = {0: "none", 1: "move", 2: "pick-up", 3: "give-up"}
 STATES = {0: "UNINIT", 1: "BOOT", 2: "CALIBRATING", 3: "STANDBY", 4: "ACTIVE", 5: "CRITICAL", 6: "EMERGENCY",
@@ -98,7 +97,7 @@ class SM2PModule(mp_module.MPModule):
 
     def mavlink_packet(self, m):
         kind = m.get_type()
-        if kind in ("SM2P_ADVICE", f"UNKNOWN_{MSG_ID_ADVICE}"):
+        if kind in ("SM2P_ADVICE", f"UNKNOWN_{self.dialect.MAVLINK_MSG_ID_SM2P_ADVICE}"):
             a = self._decode_advice(m)
             if a is None or not self._ours(a):
                 return

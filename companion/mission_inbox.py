@@ -26,11 +26,11 @@ from typing import TYPE_CHECKING
 
 from companion.mavlink.mission_protocol import ACCEPTED, FENCE, MISSION, RALLY, PlanReceiver, ProtocolTiming
 from companion.mavlink.plan_items import PlanError, decode_fence, decode_rally, decode_victims, victim_label
+from companion.mavlink.enums import MAV_MISSION_INVALID_PARAM5_X
 
 if TYPE_CHECKING:     # scenarios.world imports the terrain stack (seconds): not before the link is up
     from scenarios.world import Site
 
-MAV_MISSION_INVALID_PARAM5_X = 11
 
 
 @dataclass(frozen=True)

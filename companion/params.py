@@ -21,11 +21,10 @@ import math
 import threading
 from dataclasses import dataclass
 
-MAV_PARAM_TYPE_UINT8 = 1
-MAV_PARAM_TYPE_INT32 = 6
-MAV_PARAM_TYPE_REAL32 = 9
+from companion.mavlink.enums import (MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32, MAV_PARAM_TYPE_UINT8,
+                                     MAV_SEVERITY_WARNING)
+
 TYPE_NAMES = {MAV_PARAM_TYPE_UINT8: "UINT8", MAV_PARAM_TYPE_INT32: "INT32", MAV_PARAM_TYPE_REAL32: "REAL32"}
-SEVERITY_WARNING = 4
 
 
 @dataclass(frozen=True)
@@ -158,7 +157,7 @@ class ParamServer:
         if why is not None:
             self.stats["refused"] += 1
             self._value(name)                                    # the old value
-            self._statustext(SEVERITY_WARNING, f"SM2P: refused {why}")
+            self._statustext(MAV_SEVERITY_WARNING, f"SM2P: refused {why}")
             if self._log is not None:
                 self._log("param_refused", {"param": name, "value": value, "why": why})
             return True

@@ -14,8 +14,8 @@ from companion import mavlink as dialect
 from companion.mavlink.mission_protocol import MISSION, RALLY, PlanUploader
 from companion.mavlink.plan_items import rally_items, victim_items, victim_number
 from companion.mavlink.signing import sign_outgoing
+from companion.mavlink.enums import MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_STATE_ACTIVE, MAV_TYPE_HELICOPTER
 
-MAV_TYPE_HELICOPTER, MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_STATE_ACTIVE = 4, 3, 4
 
 
 class Wire:

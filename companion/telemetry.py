@@ -20,11 +20,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from companion.mavlink.enums import MAV_LANDED_STATE_ON_GROUND
+
 MS_PER_STEP = 5000
 REBOOT_BACKWARDS_MS = 10_000     # time_boot_ms this far back is a new boot of the autopilot, not a stale packet
 UNKNOWN_HDG = 65535
-MAV_LANDED_STATE_ON_GROUND = 1
-MAV_LANDED_STATE_IN_AIR = 2
 # MSL altitudes a helicopter can report (the Dead Sea shore to above any EMS helicopter's service
 # ceiling): outside them a fix is a sensor fault. An absurd altitude accepted used to drag the belief.
 ALT_MIN_M, ALT_MAX_M = -500.0, 9000.0

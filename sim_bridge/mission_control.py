@@ -38,10 +38,8 @@ from scenarios.zone_placement import BlockingLead, blocking_circle_centre
 from companion.mavlink.mission_protocol import FENCE, MISSION, RALLY, TYPE_NAMES, PlanUploader, ProtocolTiming
 from companion.mavlink.plan_items import FenceShape, fence_items, rally_items, victim_items, victim_number, write_qgc_wpl
 from companion.mavlink.signing import check_incoming, protected_ids, sign_outgoing
+from companion.mavlink.enums import MAV_AUTOPILOT_INVALID, MAV_STATE_ACTIVE, MAV_TYPE_GCS
 
-MAV_TYPE_GCS = 6
-MAV_AUTOPILOT_INVALID = 8
-MAV_STATE_ACTIVE = 4
 TRACK_MIN_SPEED_MPS = 10.0
 
 

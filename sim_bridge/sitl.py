@@ -26,19 +26,18 @@ from dataclasses import dataclass, field
 from scenarios.helicopter import ALT, SPEED, YAW, Action
 from sim_bridge.aircraft import Aircraft, Outcome
 from sim_bridge.pilot import PilotDecision, PilotModel
-from sim_bridge.telemetry import (ATTITUDE, AUTOPILOT_VERSION, GLOBAL_POSITION_INT, MAV_STATE_EMERGENCY,
-                                  MAV_STATE_FLIGHT_TERMINATION, MAV_STATE_STANDBY, MESSAGE_INTERVAL, REQUESTABLE,
+from sim_bridge.telemetry import (ATTITUDE, AUTOPILOT_VERSION, GLOBAL_POSITION_INT, MESSAGE_INTERVAL, REQUESTABLE,
                                   Snapshot, Streams, TelemetryEncoder, home_of, snapshot)
+from companion.mavlink.command_server import CommandReply, CommandServer
+from companion.mavlink.enums import (MAV_CMD_GET_MESSAGE_INTERVAL, MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+                                     MAV_CMD_REQUEST_MESSAGE, MAV_CMD_SET_MESSAGE_INTERVAL, MAV_RESULT_ACCEPTED,
+                                     MAV_RESULT_DENIED, MAV_SEVERITY_CRITICAL, MAV_SEVERITY_INFO, MAV_SEVERITY_NOTICE,
+                                     MAV_SEVERITY_WARNING, MAV_STATE_EMERGENCY, MAV_STATE_FLIGHT_TERMINATION,
+                                     MAV_STATE_STANDBY)
 from companion.mavlink.fastpack import FastPacker
 from companion.mavlink.mission_protocol import FENCE, PlanReceiver, ProtocolTiming
 from companion.mavlink.plan_items import decode_fence, validate_plan
 
-MAV_CMD_GET_MESSAGE_INTERVAL = 510
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
-MAV_CMD_REQUEST_MESSAGE = 512
-MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
-MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_UNSUPPORTED = 0, 2, 3
-SEVERITY_CRITICAL, SEVERITY_WARNING, SEVERITY_NOTICE, SEVERITY_INFO = 2, 4, 5, 6
 MISSION_MESSAGES = frozenset({"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_ACK",
                               "MISSION_CLEAR_ALL", "MISSION_REQUEST_LIST", "MISSION_REQUEST_INT",
                               "MISSION_REQUEST"})
@@ -85,6 +84,10 @@ class Sitl:
         self.snap: Snapshot | None = None
         self.last_report = None
         self.track: list[list[float]] = []  # [north, east] of the truth at each step's start (as SIM_STATE)
+        self.commands = CommandServer(self.mav, self.router.send, {
+            MAV_CMD_SET_MESSAGE_INTERVAL: self._set_interval, MAV_CMD_GET_MESSAGE_INTERVAL: self._get_interval,
+            MAV_CMD_REQUEST_MESSAGE: self._request_message,
+            MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._request_message})
         self.receiver = PlanReceiver(self.mav, self.router.send, mission_types=(FENCE,), timing=config.timing,
                                      validate=validate_plan, on_commit=self._on_fence, log=self._receiver_log)
         self.event_steps = {ev.step for ev in self.world.scenario.events
@@ -180,46 +183,38 @@ class Sitl:
             return
         self.advice[int(msg.step)] = int(msg.suggested_action)
 
-    def _ack(self, msg, command: int, result: int) -> None:
-        self.router.send(self.mav.command_ack_encode(command, result, 0, 0, msg.get_srcSystem(),
-                                                     msg.get_srcComponent()))
-
     def _on_command(self, msg) -> None:
-        cmd = int(msg.command)
-        if msg.target_component not in (0, self.router.component):
-            return
-        p1, p2 = msg.param1, msg.param2   # the same meaning in COMMAND_LONG and COMMAND_INT here
-        if cmd == MAV_CMD_SET_MESSAGE_INTERVAL:
-            mid, interval = int(p1), int(p2)
-            if mid not in self.streams.intervals or interval < -1:
-                return self._ack(msg, cmd, MAV_RESULT_DENIED)
-            self.streams.set(mid, interval, self.now_sim_us())
-            return self._ack(msg, cmd, MAV_RESULT_ACCEPTED)
-        if cmd == MAV_CMD_GET_MESSAGE_INTERVAL:
-            mid = int(p1)
-            if mid not in self.streams.intervals:
-                self._ack(msg, cmd, MAV_RESULT_ACCEPTED)
-                self.router.send(self.mav.message_interval_encode(mid, 0))  # 0: not available
-                return
-            self._ack(msg, cmd, MAV_RESULT_ACCEPTED)
-            self.router.send(self.mav.message_interval_encode(mid, self.streams.interval(mid)))
-            return
-        if cmd in (MAV_CMD_REQUEST_MESSAGE, MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
-            mid = int(p1) if cmd == MAV_CMD_REQUEST_MESSAGE else AUTOPILOT_VERSION
-            if mid == MESSAGE_INTERVAL and int(p2) in self.streams.intervals:
-                self._ack(msg, cmd, MAV_RESULT_ACCEPTED)
-                self.router.send(self.mav.message_interval_encode(int(p2), self.streams.interval(int(p2))))
-                return
-            if mid == self.mod.MAVLINK_MSG_ID_SM2P_PILOT_REPORT and self.last_report is not None:
-                self._ack(msg, cmd, MAV_RESULT_ACCEPTED)
-                self.router.send(self.mav.sm2p_pilot_report_encode(*self.last_report))
-                return
-            if mid not in REQUESTABLE:
-                return self._ack(msg, cmd, MAV_RESULT_DENIED)
-            self._ack(msg, cmd, MAV_RESULT_ACCEPTED)
-            self._emit(self.now_sim_us(), mid)
-            return
-        self._ack(msg, cmd, MAV_RESULT_UNSUPPORTED)
+        if msg.target_component in (0, self.router.component):
+            self.commands.handle(msg)
+
+    # The command handlers (COMMAND_LONG and COMMAND_INT: param1 and param2 mean the same here).
+    def _set_interval(self, msg) -> CommandReply:
+        mid, interval = int(msg.param1), int(msg.param2)
+        if mid not in self.streams.intervals or interval < -1:
+            return CommandReply(MAV_RESULT_DENIED)
+        self.streams.set(mid, interval, self.now_sim_us())
+        return CommandReply(MAV_RESULT_ACCEPTED)
+
+    def _get_interval(self, msg) -> CommandReply:
+        mid = int(msg.param1)
+        return CommandReply(MAV_RESULT_ACCEPTED, lambda: self._send_interval(mid))
+
+    def _send_interval(self, mid: int) -> None:
+        interval = self.streams.interval(mid) if mid in self.streams.intervals else 0  # 0: not available
+        self.router.send(self.mav.message_interval_encode(mid, interval))
+
+    def _request_message(self, msg) -> CommandReply:
+        cmd, p1, p2 = int(msg.command), msg.param1, msg.param2
+        mid = int(p1) if cmd == MAV_CMD_REQUEST_MESSAGE else AUTOPILOT_VERSION
+        if mid == MESSAGE_INTERVAL and int(p2) in self.streams.intervals:
+            return CommandReply(MAV_RESULT_ACCEPTED, lambda: self._send_interval(int(p2)))
+        if mid == self.mod.MAVLINK_MSG_ID_SM2P_PILOT_REPORT and self.last_report is not None:
+            report = self.last_report
+            return CommandReply(MAV_RESULT_ACCEPTED,
+                                lambda: self.router.send(self.mav.sm2p_pilot_report_encode(*report)))
+        if mid not in REQUESTABLE:
+            return CommandReply(MAV_RESULT_DENIED)
+        return CommandReply(MAV_RESULT_ACCEPTED, lambda: self._emit(self.now_sim_us(), mid))
 
     def _receiver_log(self, event: str, data: dict) -> None:
         self.ac.event(f"autopilot_{event}", **{k: (list(v) if isinstance(v, tuple) else v) for k, v in data.items()})
@@ -229,13 +224,13 @@ class Sitl:
         self.ac.set_fence(shapes)
         self.fence_commit_steps.add(self.ac.step)
         n = sum(1 for s in shapes if s.exclusion)
-        self.statustext(SEVERITY_NOTICE, f"Fence: {n} no-fly zone{'s' if n != 1 else ''} active")
+        self.statustext(MAV_SEVERITY_NOTICE, f"Fence: {n} no-fly zone{'s' if n != 1 else ''} active")
 
     # -- the step loop -----------------------------------------------------------------------
     def run(self) -> Outcome:
         self.wall_started = time.monotonic()
         self._anchor_wall, self._anchor_sim_us = self.wall_started, self.ac.step * self.dt_us
-        self.statustext(SEVERITY_INFO, f"SM2P SITL {self.world.scenario.name} ready")
+        self.statustext(MAV_SEVERITY_INFO, f"SM2P SITL {self.world.scenario.name} ready")
         while self.ac.outcome is None and self.stop_reason is None:
             self._one_step()
             if self.on_progress is not None:
@@ -365,11 +360,11 @@ class Sitl:
                 who = e.get("victim")
                 text = (f"Landed: {who} on board" if e.get("picked_up") else
                         f"Landed (no pick-up{': ' + e['reason'] if e.get('reason') else ''})")
-                self.statustext(SEVERITY_NOTICE, text)
+                self.statustext(MAV_SEVERITY_NOTICE, text)
             elif e["kind"] == "takeoff":
-                self.statustext(SEVERITY_INFO, "Take-off")
+                self.statustext(MAV_SEVERITY_INFO, "Take-off")
             elif e["kind"] == "no_fly_zone_active":
-                self.statustext(SEVERITY_WARNING, f"No-fly zone active: {e['zone']}")
+                self.statustext(MAV_SEVERITY_WARNING, f"No-fly zone active: {e['zone']}")
 
     def _finish(self) -> None:
         o = self.ac.outcome
@@ -384,7 +379,7 @@ class Sitl:
             self.router.send(self.encoder.heartbeat(self.ac.on_ground))
         if o.outcome != "interrupted":
             self._send_truth()      # where the flight ended (the crash, the goal area)
-        severity = SEVERITY_INFO if o.outcome == "success" else SEVERITY_CRITICAL
+        severity = MAV_SEVERITY_INFO if o.outcome == "success" else MAV_SEVERITY_CRITICAL
         self.statustext(severity, f"SM2P outcome {o.outcome}: {o.cause} at step {o.step}")
         # Let the last packets and any final ACK reach the peers before the ports close.
         for _ in range(3):

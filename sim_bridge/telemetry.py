@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from companion.mavlink.enums import MAV_AUTOPILOT_GENERIC, MAV_STATE_ACTIVE, MAV_STATE_STANDBY, MAV_TYPE_HELICOPTER
 from scenarios.helicopter import FUEL
 
 # message ids
@@ -54,11 +55,8 @@ SENSORS = (1 | 2 | 4 | 8 | 32 | 0x200000)   # gyro, accel, mag, absolute pressur
 CAPABILITIES = 4 | 8 | 8192 | 65536         # MISSION_INT, COMMAND_INT, MAVLINK2, MISSION_FENCE
 FLIGHT_SW_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | 255   # 0.1.0 official
 
-MAV_TYPE_HELICOPTER = 4
-MAV_AUTOPILOT_GENERIC = 0
 MODE_FLAGS = 1 | 64            # custom mode enabled, manual input enabled (a human flies)
 ARMED = 128
-MAV_STATE_STANDBY, MAV_STATE_ACTIVE, MAV_STATE_EMERGENCY, MAV_STATE_FLIGHT_TERMINATION = 3, 4, 6, 8
 
 
 class Streams:

@@ -1,7 +1,6 @@
 """The MDP leaf values (planners/abt/mdp.py) against independent answers: RockSample's V* against a
 brute force over rock tours, Tag's against value iteration on the exact transition table; and the
 "hypothesis" leaf (planners/abt/hypothesis.py) against hand-computed returns."""
-import itertools
 
 import numpy as np
 
@@ -12,28 +11,11 @@ from planners.benchmarks import rocksample_rules as rs_rules
 from planners.benchmarks import tag_rules
 from planners.benchmarks.rocksample import RockSample
 from planners.benchmarks.tag import Tag
+from rocksample_support import best_tour
 
 RS = RockSample()
 RS_MDP = solve_mdp(RS, np.random.default_rng(0))
 G = RS.discount
-
-
-def brute_force_tour(x, y, mask):
-    """max over ordered subsets of the good rocks of the discounted return: walk (Manhattan, no
-    walls), sample each (+10), then walk east out (+10 on the last step)."""
-    good = [i for i in range(RS.num_rocks) if mask >> i & 1]
-    best = 10 * G ** (RS.size - 1 - x)
-    for k in range(1, len(good) + 1):
-        for order in itertools.permutations(good, k):
-            t, value, cx, cy = 0, 0.0, x, y
-            for i in order:
-                rx, ry = RS.rocks[i]
-                t += abs(rx - cx) + abs(ry - cy)
-                value += 10 * G ** t
-                t += 1
-                cx, cy = rx, ry
-            best = max(best, value + 10 * G ** (t + RS.size - 1 - cx))
-    return best
 
 
 def test_rocksample_values_equal_the_brute_force_tour():
@@ -45,7 +27,7 @@ def test_rocksample_values_equal_the_brute_force_tour():
         bits = rng.choice(8, size=int(rng.integers(0, 5)), replace=False)
         mask = int(sum(1 << int(b) for b in bits))
         state = np.array([[x, y, mask]], dtype=float)
-        assert abs(RS_MDP.value_of(RS, state)[0] - brute_force_tour(x, y, mask)) < 1e-5, (x, y, mask)
+        assert abs(RS_MDP.value_of(RS, state)[0] - best_tour(RS, x, y, mask)) < 1e-5, (x, y, mask)
         checked += 1
     assert checked == 60
     assert RS_MDP.value_of(RS, np.array([[7.0, 3.0, 255.0]]))[0] == 0.0  # exited: terminal

@@ -76,9 +76,11 @@ def test_a_victim_at_sea_is_refused_and_the_old_plan_kept(tmp_path, w1):
             v = w1.victims[0]
             sea = (42.70, 9.50)                                   # the sea east of Bastia, inside the map
             up = ap.upload(MISSION, victim_items([(v.lat, v.lon, v.elevation), (sea[0], sea[1], 0.0)]))
-            assert up.result == 11                               # MAV_MISSION_INVALID_PARAM5_X
+            # MAV_MISSION_INVALID_PARAM5_X is 10 in common.xml (11, sent before 2026-12-24 from a hand-typed
+            # constant, is MAV_MISSION_INVALID_PARAM6_Y)
+            assert up.result == 10
             up = ap.upload(MISSION, victim_items([(v.lat, v.lon, v.elevation), (10.0, 10.0, 0.0)]))
-            assert up.result == 11
+            assert up.result == 10
             ap.pump(0.5)
             texts = [m.text for m in ap.received if m.get_type() == "STATUSTEXT"]
         finally:

@@ -218,3 +218,63 @@ def test_a_bad_endpoint_is_the_layers_own_error_and_one_line_from_sm2p(capsys, t
     assert main(["companion", "--connect", "udpin:127.0.0.1:70000", "--out-dir", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "port must be 0..65535" in err[0] and "Traceback" not in err[0]
+
+
+def test_every_enum_value_we_use_is_common_xml_s():
+    """companion/mavlink/enums.py reads the generated module; here the values come from the XML."""
+    from companion.mavlink import enums
+    from companion.mavlink.generate import _include_closure
+
+    common = Path(pymavlink.__file__).parent / "dialects" / "v20" / "common.xml"
+    entries, messages = {}, {}
+    for path in (common, *_include_closure(common)):
+        root = ET.parse(path).getroot()
+        for enum in root.iter("enum"):
+            value = -1
+            for entry in enum.iter("entry"):
+                value = int(entry.get("value"), 0) if entry.get("value") is not None else value + 1
+                entries[entry.get("name")] = value
+        messages.update({m.get("name"): int(m.get("id")) for m in root.iter("message")})
+    names = [n for n in dir(enums) if n.isupper()]
+    assert len(names) >= 30
+    for name in names:
+        if name.startswith("MSG_ID_"):
+            assert getattr(enums, name) == messages[name[len("MSG_ID_"):]], name
+        else:
+            assert getattr(enums, name) == entries[name], name
+    assert enums.MAV_CMD_SET_MESSAGE_INTERVAL == 511 and enums.MAV_STATE_CRITICAL == 5  # by hand, from the spec
+
+
+class _Encoder:
+    def command_ack_encode(self, command, result, progress, param2, target_system, target_component):
+        return ("ACK", command, result, target_system, target_component)
+
+
+class _Command:
+    def __init__(self, command, system=7, component=190):
+        self.command, self.param1 = command, 0.0
+        self._src = (system, component)
+
+    def get_srcSystem(self):  # noqa: N802 - pymavlink's name
+        return self._src[0]
+
+    def get_srcComponent(self):  # noqa: N802
+        return self._src[1]
+
+
+def test_the_command_server_acks_once_then_sends_what_was_asked():
+    from companion.mavlink.command_server import CommandReply, CommandServer
+    from companion.mavlink.enums import MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_UNSUPPORTED
+
+    sent = []
+    server = CommandServer(_Encoder(), sent.append, {
+        512: lambda msg: CommandReply(MAV_RESULT_ACCEPTED, lambda: sent.append("the message")),
+        511: lambda msg: CommandReply(MAV_RESULT_DENIED)})
+    assert server.handle(_Command(512)) == MAV_RESULT_ACCEPTED
+    assert sent == [("ACK", 512, 0, 7, 190), "the message"]          # the ACK first, to its sender
+    sent.clear()
+    assert server.handle(_Command(511, system=3, component=1)) == MAV_RESULT_DENIED
+    assert sent == [("ACK", 511, 2, 3, 1)]
+    sent.clear()
+    assert server.handle(_Command(400)) == MAV_RESULT_UNSUPPORTED == 3   # no handler: unsupported, nothing else
+    assert sent == [("ACK", 400, 3, 7, 190)]

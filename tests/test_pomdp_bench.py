@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 
 from companion.cli import main
-from planners.abt import ABTConfig, ABTPlanner, Budget
+from planners.abt import ABTPlanner, Budget
 from planners.benchmarks.bench_runs import RunKey, RunRecord, prior_start_value, problem_of, start_value, true_state
 from planners.benchmarks.pomdp_bench import PomdpBenchOptions, adjusted_mean, interval95, problem_line, run_keys
 from planners.benchmarks.suite import PROBLEMS
+from rocksample_support import best_tour
 
 
 def test_interval_is_the_student_t_half_width():
@@ -153,31 +154,12 @@ def _small_rocksample():
     return RockSample(size=5, rocks=SMALL_RS_ROCKS, start=(0, 2))
 
 
-def _best_tour(problem, x, y, mask):
-    """max over ordered subsets of the good rocks: walk (Manhattan), sample (+10), exit east (+10)."""
-    import itertools
-
-    g = problem.discount
-    good = [i for i in range(problem.num_rocks) if mask >> i & 1]
-    best = 10 * g ** (problem.size - 1 - x)
-    for k in range(1, len(good) + 1):
-        for order in itertools.permutations(good, k):
-            t, value, cx, cy = 0, 0.0, x, y
-            for i in order:
-                rx, ry = problem.rocks[i]
-                t += abs(rx - cx) + abs(ry - cy)
-                value += 10 * g ** t
-                t, cx, cy = t + 1, rx, ry
-            best = max(best, value + 10 * g ** (t + problem.size - 1 - cx))
-    return best
-
-
 def test_prior_start_value_is_the_mean_best_tour_over_the_rock_masks():
     problem = _small_rocksample()
-    expected = np.mean([_best_tour(problem, 0, 2, mask) for mask in range(8)])
+    expected = np.mean([best_tour(problem, 0, 2, mask) for mask in range(8)])
     assert abs(prior_start_value(problem) - expected) < 1e-5
     state = np.array([0.0, 2.0, 5.0])
-    assert abs(start_value(problem, state) - _best_tour(problem, 0, 2, 5)) < 1e-5
+    assert abs(start_value(problem, state) - best_tour(problem, 0, 2, 5)) < 1e-5
 
 
 def test_bench_line_carries_the_start_values_of_its_runs():

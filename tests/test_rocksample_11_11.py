@@ -1,12 +1,12 @@
 """RockSample(11, 11): the standard layout (POMCP's and DESPOT's Init_11_11), its state index, and
 V* of the learnt MDP against a brute force over rock tours."""
-import itertools
 
 import numpy as np
 import pytest
 
 from planners.abt.mdp import solve_mdp
 from planners.benchmarks.rocksample import rocksample_11_11
+from rocksample_support import best_tour
 
 
 def test_standard_layout_and_state_index():
@@ -24,21 +24,6 @@ def test_standard_layout_and_state_index():
     assert np.all(start[:, :2] == [0, 5]) and len(set(start[:, 2].tolist())) == 3
 
 
-def _tour(rs, x, y, mask):
-    g, good = rs.discount, [i for i in range(rs.num_rocks) if mask >> i & 1]
-    best = 10 * g ** (rs.size - 1 - x)
-    for k in range(1, len(good) + 1):
-        for order in itertools.permutations(good, k):
-            t, value, cx, cy = 0, 0.0, x, y
-            for i in order:
-                t += abs(rs.rocks[i][0] - cx) + abs(rs.rocks[i][1] - cy)
-                value += 10 * g ** t
-                t += 1
-                cx, cy = rs.rocks[i]
-            best = max(best, value + 10 * g ** (t + rs.size - 1 - cx))
-    return best
-
-
 @pytest.mark.slow
 def test_v_star_equals_the_brute_force_tour():
     rs = rocksample_11_11()
@@ -47,4 +32,4 @@ def test_v_star_equals_the_brute_force_tour():
     for _ in range(40):
         x, y = (int(v) for v in rng.integers(0, 11, 2))
         mask = int(sum(1 << int(b) for b in rng.choice(11, size=int(rng.integers(0, 4)), replace=False)))
-        assert abs(solution.value_of(rs, np.array([[x, y, mask]], float))[0] - _tour(rs, x, y, mask)) < 1e-5
+        assert abs(solution.value_of(rs, np.array([[x, y, mask]], float))[0] - best_tour(rs, x, y, mask)) < 1e-5

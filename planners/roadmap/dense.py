@@ -19,33 +19,16 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from planners.graph import GeometricGraph
 from planners.roadmap.space import FreeSpace
 
 
 @dataclass(frozen=True)
-class DenseGraph:
-    """positions [N, 3] (north, east, altitude MSL), undirected edges [E, 2] (i < j), lengths [E]."""
+class DenseGraph(GeometricGraph):
+    """positions [N, 3] (north, east, altitude MSL), undirected edges [E, 2] (i < j)."""
 
     positions: np.ndarray
     edges: np.ndarray
-
-    @property
-    def lengths(self) -> np.ndarray:
-        p = self.positions
-        return np.linalg.norm(p[self.edges[:, 0]] - p[self.edges[:, 1]], axis=1)
-
-    @property
-    def n_vertices(self) -> int:
-        return int(self.positions.shape[0])
-
-    def csr(self):
-        from scipy.sparse import csr_matrix
-
-        n = self.n_vertices
-        e, w = self.edges, self.lengths
-        rows = np.concatenate([e[:, 0], e[:, 1]])
-        cols = np.concatenate([e[:, 1], e[:, 0]])
-        return csr_matrix((np.concatenate([w, w]), (rows, cols)), shape=(n, n))
 
 
 def _ompl_setup(space: FreeSpace):

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from planners.graph import GeometricGraph
 from planners.roadmap.config import RoadmapConfig
 from planners.roadmap.dense import DenseGraph, PrmStar, add_dense_vertices
 from planners.roadmap.space import FreeSpace
@@ -25,7 +26,7 @@ FORMAT = "sm2p-roadmap-1"
 
 
 @dataclass(frozen=True)
-class Roadmap:
+class Roadmap(GeometricGraph):
     positions: np.ndarray            # [V, 3] north, east, altitude (m MSL)
     edges: np.ndarray                # [E, 2] undirected, i < j
     kinds: np.ndarray                # [V] GuardKind of each vertex
@@ -36,19 +37,6 @@ class Roadmap:
     fingerprint: dict                # terrain_hash, obstacles_hash
     meta: dict = field(default_factory=dict)   # scenario, terrain source, build statistics
 
-    @property
-    def lengths(self) -> np.ndarray:
-        p = self.positions
-        return np.linalg.norm(p[self.edges[:, 0]] - p[self.edges[:, 1]], axis=1)
-
-    @property
-    def n_vertices(self) -> int:
-        return int(self.positions.shape[0])
-
-    @property
-    def n_edges(self) -> int:
-        return int(self.edges.shape[0])
-
     def site_vertex(self, name: str) -> int:
         try:
             return int(self.site_vertices[self.site_names.index(name)])
@@ -58,13 +46,6 @@ class Roadmap:
     @property
     def sites(self) -> dict[str, int]:
         return {n: int(v) for n, v in zip(self.site_names, self.site_vertices)}
-
-    def csr(self):
-        from scipy.sparse import csr_matrix
-
-        n, e, w = self.n_vertices, self.edges, self.lengths
-        return csr_matrix((np.concatenate([w, w]), (np.concatenate([e[:, 0], e[:, 1]]),
-                                                    np.concatenate([e[:, 1], e[:, 0]]))), shape=(n, n))
 
     # ------------------------------------------------------------------ files
     def save(self, path: str | Path) -> Path:

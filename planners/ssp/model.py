@@ -28,6 +28,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from planners.graph import UndirectedGraph
 from scenarios.errors import UserError
 
 CAPACITY_BIT = 1
@@ -39,7 +40,7 @@ def _readonly(array: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class MissionGraph:
+class MissionGraph(UndirectedGraph):
     """A roadmap as the SSP sees it: positions [V,3] (north, east, altitude in metres, altitude above
     mean sea level), undirected edges [E,2] of vertex indices, and their lengths [E] in metres."""
 
@@ -68,14 +69,6 @@ class MissionGraph:
         object.__setattr__(self, "positions", _readonly(positions))
         object.__setattr__(self, "edges", _readonly(edges))
         object.__setattr__(self, "lengths", _readonly(lengths))
-
-    @property
-    def n_vertices(self) -> int:
-        return int(self.positions.shape[0])
-
-    @property
-    def n_edges(self) -> int:
-        return int(self.edges.shape[0])
 
     @property
     def altitudes(self) -> np.ndarray:
