@@ -64,6 +64,7 @@ def world_benchmark(terrain: str | None, particles: int = 10_000, seed: int = 0)
     return {"bench": "world", "terrain": world.terrain.source, "world_load_s": round(load_s, 3),
             "particles": particles, "collide_10k_ms": round(collide_ms, 4), "step_10k_ms": round(step_ms, 4),
             "lz_build_s": lz["lz_build_s"], "lz_cached_s": lz["lz_cached_s"], "lz_count": lz["lz_count"],
+            "lz_cache_hit": lz["lz_cache_hit"],
             "load_1min": load_1min(), "machine": machine_info()}
 
 

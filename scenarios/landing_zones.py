@@ -405,7 +405,10 @@ def landing_zone_benchmark(mesh, cache_dir: str | Path, config: LandingZoneConfi
     cached_s = time.perf_counter() - t0
     if len(cached) != len(built):
         raise RuntimeError("cached landing zones differ from the freshly built ones")
-    result = {"lz_build_s": round(build_s, 3), "lz_cached_s": round(cached_s, 3), "lz_count": len(built)}
+    # Whether the second load could have come from the file: a timing ratio cannot say so on a loaded machine.
+    cache_hit = read_zone_arrays(path, terrain_key(v, f, config), len(f)) is not None
+    result = {"lz_build_s": round(build_s, 3), "lz_cached_s": round(cached_s, 3), "lz_count": len(built),
+              "lz_cache_hit": cache_hit}
     if len(built):
         # Particle-sized batch scattered around the largest zone's touchdown point.
         big = max(built, key=lambda z: z.area_m2)

@@ -49,6 +49,8 @@ def test_console_script_runs_as_a_process():
     assert out.stderr.count("\n") == 1 and "scenario file not found" in out.stderr
 
 
+@pytest.mark.slow
+@pytest.mark.real_terrain  # the bench reads the real mesh when it lies beside the repository
 def test_bench_world_prints_one_json_line(capsys):
     import json
 
@@ -57,6 +59,13 @@ def test_bench_world_prints_one_json_line(capsys):
     lines = capsys.readouterr().out.strip().splitlines()
     assert len(lines) == 1
     row = json.loads(lines[0])
-    for key in ("collide_10k_ms", "step_10k_ms", "lz_build_s", "lz_cached_s", "lz_count"):
-        assert key in row
-    assert row["lz_count"] > 0 and row["lz_cached_s"] < row["lz_build_s"]
+    for key in ("collide_10k_ms", "step_10k_ms", "lz_build_s", "lz_cached_s"):
+        assert row[key] > 0
+    # The count against an uncached build of the same terrain; the cache timing itself is a benchmark figure.
+    from scenarios.bench_world import default_bench_terrain
+    from scenarios.landing_zones import landing_zones
+    from scenarios.world import load_world
+
+    mesh = load_world("1", terrain=default_bench_terrain()).terrain.mesh()
+    assert row["lz_count"] == len(landing_zones(mesh, use_cache=False)) > 0
+    assert row["lz_cache_hit"] is True
