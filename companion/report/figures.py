@@ -187,50 +187,75 @@ def timeline_figure(world, log: FlightLog, outcome: dict | None) -> Figure:
     ax_alt, ax_speed, ax_fuel, ax_spread, ax_plan, ax_strip = axes
     kind, fixes = log.track()
     steps = np.asarray([f.step for f in fixes], dtype=float)
-    # Altitude against the terrain below and the ceiling.
+    adv = {k: a for k, a in log.advice.items() if a.mean is not None}
+    _altitude_panel(ax_alt, world, log, kind, fixes, steps, adv)
+    _speed_panel(ax_speed, kind, fixes, steps, adv)
+    _fuel_panel(ax_fuel, world, log, adv)
+    _belief_and_planning_panels(ax_spread, ax_plan, log)
+    _advice_strip(ax_strip, log)
+    _event_marks(axes, log)
+    for ax in axes[:-1]:
+        ax.grid(True, alpha=0.3)
+    o = outcome or log.outcome or {}
+    fig.suptitle(f"{world.scenario.name}: timeline of {log.path.name} - {outcome_line(log, outcome)}", fontsize=11,
+                 fontweight="bold", color="#1a6b1a" if o.get("outcome") == "success" else "#8b0000", x=0.06,
+                 ha="left", y=0.995)
+    fig.subplots_adjust(left=0.06, right=0.94, top=0.96, bottom=0.07)
+    return fig
+
+
+def _altitude_panel(ax, world, log: FlightLog, kind: str, fixes, steps: np.ndarray, adv: dict) -> None:
+    """Altitude against the terrain below and the ceiling."""
     if fixes:
         n, e = _local(world, [f.lat for f in fixes], [f.lon for f in fixes])
         ground = np.asarray(world.terrain.surface(n, e), dtype=float)
-        ax_alt.fill_between(steps, 0.0, ground, color="#c8b48a", alpha=0.7, step=None, gid="alt:terrain")
-        ax_alt.plot(steps, ground, color="#8b6d3a", lw=1.0, label="terrain below", gid="alt:terrain_line")
-        ax_alt.plot(steps, [f.alt for f in fixes], color="#111111", lw=1.8, gid=f"alt:{kind}",
-                    label="altitude (truth)" if kind == "truth" else "altitude (reported)")
+        ax.fill_between(steps, 0.0, ground, color="#c8b48a", alpha=0.7, step=None, gid="alt:terrain")
+        ax.plot(steps, ground, color="#8b6d3a", lw=1.0, label="terrain below", gid="alt:terrain_line")
+        ax.plot(steps, [f.alt for f in fixes], color="#111111", lw=1.8, gid=f"alt:{kind}",
+                label="altitude (truth)" if kind == "truth" else "altitude (reported)")
     if kind == "truth" and log.reported:
         k, v = _series(log.reported, lambda f: f.alt)
-        ax_alt.plot(k, v, ".", color="#555555", ms=2.5, label="reported", gid="alt:reported")
-    adv = {k: a for k, a in log.advice.items() if a.mean is not None}
+        ax.plot(k, v, ".", color="#555555", ms=2.5, label="reported", gid="alt:reported")
     if adv:
         k, v = _series(adv, lambda a: a.mean[2])
-        ax_alt.plot(k, v, "--", color="#1f77b4", lw=1.0, label="belief mean", gid="alt:belief")
+        ax.plot(k, v, "--", color="#1f77b4", lw=1.0, label="belief mean", gid="alt:belief")
     last = max([log.last_step] + list(steps.tolist() or [0]))
     ceil_steps, ceil_vals = _ceiling_series(world, log, last)
-    ax_alt.step(ceil_steps, ceil_vals, where="post", color="#17becf", lw=1.5, ls="-.", label="cloud ceiling",
-                gid="alt:ceiling")
-    ax_alt.set_ylabel("m MSL")
-    _legend(ax_alt, loc="upper right", fontsize=7, ncol=3)
-    # Speed.
+    ax.step(ceil_steps, ceil_vals, where="post", color="#17becf", lw=1.5, ls="-.", label="cloud ceiling",
+            gid="alt:ceiling")
+    ax.set_ylabel("m MSL")
+    _legend(ax, loc="upper right", fontsize=7, ncol=3)
+
+
+def _speed_panel(ax, kind: str, fixes, steps: np.ndarray, adv: dict) -> None:
     if fixes:
-        ax_speed.plot(steps, [f.speed for f in fixes], color="#111111", lw=1.4, gid=f"speed:{kind}",
-                      label="speed (truth)" if kind == "truth" else "ground speed (reported)")
+        ax.plot(steps, [f.speed for f in fixes], color="#111111", lw=1.4, gid=f"speed:{kind}",
+                label="speed (truth)" if kind == "truth" else "ground speed (reported)")
     if adv:
         k, v = _series(adv, lambda a: a.mean[4])
-        ax_speed.plot(k, v, "--", color="#1f77b4", lw=1.0, label="belief mean", gid="speed:belief")
-    ax_speed.set_ylabel("m/s")
-    _legend(ax_speed, loc="upper right", fontsize=7, ncol=2)
-    # Fuel against the mission planner's need.
+        ax.plot(k, v, "--", color="#1f77b4", lw=1.0, label="belief mean", gid="speed:belief")
+    ax.set_ylabel("m/s")
+    _legend(ax, loc="upper right", fontsize=7, ncol=2)
+
+
+def _fuel_panel(ax, world, log: FlightLog, adv: dict) -> None:
+    """Fuel on board against the mission planner's need."""
     full = float(world.scenario.fuel.full_kg)
     if log.fuel_pct:
         k, v = _series(log.fuel_pct, lambda p: p * full / 100.0)
-        ax_fuel.plot(k, v, color="#111111", lw=1.4, label="fuel on board (gauge)", gid="fuel:gauge")
+        ax.plot(k, v, color="#111111", lw=1.4, label="fuel on board (gauge)", gid="fuel:gauge")
     if adv:
         k, v = _series(adv, lambda a: a.mean[5])
-        ax_fuel.plot(k, v, "--", color="#1f77b4", lw=1.0, label="belief mean", gid="fuel:belief")
+        ax.plot(k, v, "--", color="#1f77b4", lw=1.0, label="belief mean", gid="fuel:belief")
         k, v = _series(log.advice, lambda a: a.fuel_need)
         if np.isfinite(v).any():
-            ax_fuel.plot(k, v, color="#d62728", lw=1.2, label="mission planner's need", gid="fuel:need")
-    ax_fuel.set_ylabel("kg")
-    _legend(ax_fuel, loc="upper right", fontsize=7, ncol=3)
-    # Spread and ESS.
+            ax.plot(k, v, color="#d62728", lw=1.2, label="mission planner's need", gid="fuel:need")
+    ax.set_ylabel("kg")
+    _legend(ax, loc="upper right", fontsize=7, ncol=3)
+
+
+def _belief_and_planning_panels(ax_spread, ax_plan, log: FlightLog) -> None:
+    """The belief's spread and ESS; the planning time and episodes of each step."""
     if log.advice:
         k, v = _series(log.advice, lambda a: a.position_std)
         ax_spread.plot(k, v, color="#1f77b4", lw=1.2, label="position spread (m)", gid="spread:position")
@@ -242,7 +267,6 @@ def timeline_figure(world, log: FlightLog, outcome: dict | None) -> Figure:
         twin.set_ylim(0.0, 1.05)
         twin.set_ylabel("ESS / N", fontsize=8)
         twin.legend(loc="upper left", fontsize=7)
-        # Planning.
         k, v = _series(log.advice, lambda a: a.planning_ms)
         ax_plan.bar(k, v, width=0.8, color="#7f7f7f", label="planning ms", gid="plan:ms")
         twin2 = ax_plan.twinx()
@@ -254,38 +278,36 @@ def timeline_figure(world, log: FlightLog, outcome: dict | None) -> Figure:
     _legend(ax_spread, loc="upper right", fontsize=7)
     ax_plan.set_ylabel("ms")
     _legend(ax_plan, loc="upper right", fontsize=7)
-    # The advice strip (and, below it, what the pilot flew when the log says).
+
+
+def _advice_strip(ax, log: FlightLog) -> None:
+    """The advice strip and, below it, what the pilot flew when the log says."""
     for k, a in log.advice.items():
         colour = ACTION_COLOURS[a.action] if 0 <= a.action < 8 else NO_ADVICE_COLOUR
-        ax_strip.broken_barh([(k - 0.5, 1.0)], (0.5, 0.45), facecolors=colour, gid=f"strip:k{k}")
+        ax.broken_barh([(k - 0.5, 1.0)], (0.5, 0.45), facecolors=colour, gid=f"strip:k{k}")
     for k, (applied, advised, flags) in log.pilot.items():
         colour = ACTION_COLOURS[applied] if 0 <= applied < 8 else NO_ADVICE_COLOUR
-        ax_strip.broken_barh([(k - 0.5, 1.0)], (0.0, 0.45), facecolors=colour, gid=f"flown:k{k}",
-                             edgecolor="black" if flags & 2 else "none")
-    ax_strip.set_yticks([0.225, 0.725], ["flown", "advised"], fontsize=8)
-    ax_strip.set_ylim(0.0, 1.0)
+        ax.broken_barh([(k - 0.5, 1.0)], (0.0, 0.45), facecolors=colour, gid=f"flown:k{k}",
+                       edgecolor="black" if flags & 2 else "none")
+    ax.set_yticks([0.225, 0.725], ["flown", "advised"], fontsize=8)
+    ax.set_ylim(0.0, 1.0)
     handles = [Line2D([], [], color=c, lw=6, label=n) for n, c in zip(ACTION_NAMES, ACTION_COLOURS)
                if any(a.action == ACTION_NAMES.index(n) for a in log.advice.values())
                or any(p[0] == ACTION_NAMES.index(n) for p in log.pilot.values())]
     if handles:
-        ax_strip.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.45), ncol=8, fontsize=7,
-                        frameon=False)
-    ax_strip.set_xlabel("step (5 s each)")
-    # Events: vertical marks in every panel, named in the top one.
+        ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.45), ncol=8, fontsize=7,
+                  frameon=False)
+    ax.set_xlabel("step (5 s each)")
+
+
+def _event_marks(axes, log: FlightLog) -> None:
+    """Events: vertical marks in every panel, named in the top one."""
     for ev in log.events:
         colour = EVENT_COLOURS.get(ev.kind, "#444444")
         for ax in axes:
             ax.axvline(ev.step, color=colour, lw=1.0, ls="--", alpha=0.8, gid=f"event:{ev.kind}:k{ev.step}")
-        ax_alt.annotate(ev.text, (ev.step, 1.0), xycoords=("data", "axes fraction"), rotation=90, fontsize=7,
-                        va="top", ha="right", color=colour)
-    for ax in axes[:-1]:
-        ax.grid(True, alpha=0.3)
-    o = outcome or log.outcome or {}
-    fig.suptitle(f"{world.scenario.name}: timeline of {log.path.name} - {outcome_line(log, outcome)}", fontsize=11,
-                 fontweight="bold", color="#1a6b1a" if o.get("outcome") == "success" else "#8b0000", x=0.06,
-                 ha="left", y=0.995)
-    fig.subplots_adjust(left=0.06, right=0.94, top=0.96, bottom=0.07)
-    return fig
+        axes[0].annotate(ev.text, (ev.step, 1.0), xycoords=("data", "axes fraction"), rotation=90, fontsize=7,
+                         va="top", ha="right", color=colour)
 
 
 def _ceiling_series(world, log: FlightLog, last: int) -> tuple[list, list]:

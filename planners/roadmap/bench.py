@@ -77,13 +77,8 @@ def state_after(problem, path, seconds: float) -> int:
 
 def run_mission_bench(options: MissionBenchOptions) -> dict:
     from planners.roadmap.config import RoadmapConfig
-    from planners.roadmap.mission import mission_graph, mission_spec, mission_start, mission_victim
-    from planners.roadmap.regions import edge_pairs_crossing_zones
+    from planners.roadmap.mission import mission_graph
     from planners.roadmap.roadmap import build_roadmap, world_sites
-    from planners.ssp.benchmark import mission_benchmark
-    from planners.ssp.model import MissionSSP
-    from planners.ssp.queries import policy_path
-    from planners.ssp.sweep import FuelSweepSolver
     from scenarios.world import load_world
 
     terrain_flag, terrain_label = choose_terrain(options.terrain)
@@ -98,40 +93,8 @@ def run_mission_bench(options: MissionBenchOptions) -> dict:
     roadmap = build_roadmap(w1, config, victims=world_sites([w1, w2, w3]))
     build_s = time.perf_counter() - t0
     graph = mission_graph(roadmap, w1)
-
-    # -- scenarios 1 and 2 ---------------------------------------------------------------------
-    spec1 = mission_spec(roadmap, w1)
-    start1 = mission_start(roadmap, w1, spec1)
-    problem1 = MissionSSP(graph, spec1)
-    s1 = problem1.encode(start1)
-    path1 = policy_path(FuelSweepSolver().solve(problem1, s1), s1)
-    event = next(e for e in w2.scenario.events if e.kind == "no_fly_zone")
-    radius = float(event.radius_m or 600.0)
-    margin = float(w1.model.vehicle.radius_m)
-    sites = roadmap.positions[roadmap.site_vertices]
-    zone, leg = zone_on_first_leg(roadmap, list(path1.vertices), radius, float(event.floor_m), float(event.ceiling_m),
-                                  sites, margin)
-    if zone is not None:
-        cut = edge_pairs_crossing_zones(roadmap, zone, margin_m=margin)
-    else:  # no leg clear of the sites: the paper's variant, the first move's edge
-        cut = np.array([path1.vertices[:2]], dtype=np.int64)
-    bench1 = mission_benchmark(graph, spec1, start1, no_fly_edges=cut, ssipp_budget_s=options.ssipp_budget_s,
-                               seed=options.seed)
-
-    # -- scenario 3 ----------------------------------------------------------------------------
-    spec3 = mission_spec(roadmap, w3)
-    start3 = mission_start(roadmap, w3, spec3)
-    problem3 = MissionSSP(graph, spec3)
-    s3 = problem3.encode(start3)
-    path3 = policy_path(FuelSweepSolver().solve(problem3, s3), s3)
-    announced = [v for v in w3.victims if v.announced_step > 0]
-    newcomer = announced[0]
-    victim_state = problem3.decode(state_after(problem3, path3, options.victim_announce_step * options.step_s))
-    new_victim = mission_victim(roadmap, w3, newcomer)
-    bench3 = mission_benchmark(graph, spec3, start3, no_fly_edges=np.array([path3.vertices[:2]]),
-                               new_victim=new_victim, victim_state=victim_state, ssipp_heuristics=("travel",),
-                               ssipp_budget_s=options.ssipp_budget_s, seed=options.seed)
-    choice = _chosen_victim(graph, spec3, start3, new_victim, victim_state)
+    bench1, leg = _zone_bench(roadmap, graph, w1, w2, options)
+    bench3, announce_vertex, choice = _new_victim_bench(roadmap, graph, w3, options)
 
     alt = roadmap.positions[:, 2]
     keys = ("ssp_states", "initial_s", "replan_edge_s", "ssipp_initial_s", "ssipp_heuristic", "ssipp_complete",
@@ -152,13 +115,68 @@ def run_mission_bench(options: MissionBenchOptions) -> dict:
         "replan_victim_s": bench3["replan_victim_s"],
         "zone_leg": leg,
         "scenario3": {"ssp_states": bench3["ssp_states"], "initial_s": bench3["initial_s"],
-                      "announce_vertex": int(victim_state.vertex), "chosen_victim": choice},
+                      "announce_vertex": announce_vertex, "chosen_victim": choice},
         "world_load_s": round(load_s, 3),
         "compile_s": round(bench1.get("compile_s", 0.0) + bench3.get("compile_s", 0.0), 3),
         "roadmap_seed": options.seed,
         "load_1min": load_1min(),
         "machine": machine_info(),
     }
+
+
+def _zone_bench(roadmap, graph, w1, w2, options: MissionBenchOptions) -> tuple[dict, int | None]:
+    """Scenarios 1 and 2: the mission benchmark with scenario 2's zone cut across the first leg of
+    scenario 1's initial route (the first move's edge when no leg is clear of the sites), and the leg."""
+    from planners.roadmap.mission import mission_spec, mission_start
+    from planners.roadmap.regions import edge_pairs_crossing_zones
+    from planners.ssp.benchmark import mission_benchmark
+
+    spec1 = mission_spec(roadmap, w1)
+    start1 = mission_start(roadmap, w1, spec1)
+    _, path1 = _initial_route(graph, spec1, start1)
+    event = next(e for e in w2.scenario.events if e.kind == "no_fly_zone")
+    radius = float(event.radius_m or 600.0)
+    margin = float(w1.model.vehicle.radius_m)
+    sites = roadmap.positions[roadmap.site_vertices]
+    zone, leg = zone_on_first_leg(roadmap, list(path1.vertices), radius, float(event.floor_m), float(event.ceiling_m),
+                                  sites, margin)
+    if zone is not None:
+        cut = edge_pairs_crossing_zones(roadmap, zone, margin_m=margin)
+    else:
+        cut = np.array([path1.vertices[:2]], dtype=np.int64)
+    bench = mission_benchmark(graph, spec1, start1, no_fly_edges=cut, ssipp_budget_s=options.ssipp_budget_s,
+                              seed=options.seed)
+    return bench, leg
+
+
+def _new_victim_bench(roadmap, graph, w3, options: MissionBenchOptions) -> tuple[dict, int, str | None]:
+    """Scenario 3: the mission benchmark with its announced victim called in at the announce step along
+    the initial route; also the vertex it is announced at and the victim the new policy chooses."""
+    from planners.roadmap.mission import mission_spec, mission_start, mission_victim
+    from planners.ssp.benchmark import mission_benchmark
+
+    spec3 = mission_spec(roadmap, w3)
+    start3 = mission_start(roadmap, w3, spec3)
+    problem3, path3 = _initial_route(graph, spec3, start3)
+    newcomer = next(v for v in w3.victims if v.announced_step > 0)
+    victim_state = problem3.decode(state_after(problem3, path3, options.victim_announce_step * options.step_s))
+    new_victim = mission_victim(roadmap, w3, newcomer)
+    bench = mission_benchmark(graph, spec3, start3, no_fly_edges=np.array([path3.vertices[:2]]),
+                              new_victim=new_victim, victim_state=victim_state, ssipp_heuristics=("travel",),
+                              ssipp_budget_s=options.ssipp_budget_s, seed=options.seed)
+    choice = _chosen_victim(graph, spec3, start3, new_victim, victim_state)
+    return bench, int(victim_state.vertex), choice
+
+
+def _initial_route(graph, spec, start):
+    """The mission problem and the most likely path of its exact policy from `start`."""
+    from planners.ssp.model import MissionSSP
+    from planners.ssp.queries import policy_path
+    from planners.ssp.sweep import FuelSweepSolver
+
+    problem = MissionSSP(graph, spec)
+    s0 = problem.encode(start)
+    return problem, policy_path(FuelSweepSolver().solve(problem, s0), s0)
 
 
 def _chosen_victim(graph, spec, start, victim, state) -> str | None:

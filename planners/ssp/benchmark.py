@@ -135,89 +135,33 @@ def mission_benchmark(graph: MissionGraph, spec: MissionSpec, start: MissionStat
     sweep = FuelSweepSolver()
     initial_s, policy = _timed(lambda: sweep.solve(problem, s0), repeats)
     exact_value = policy.start_value
-
     path = policy_path(policy, s0)
-    if no_fly_edges is None:
-        moves = [(a, b) for a, b in zip(path.vertices, path.vertices[1:]) if a != b]
-        if not moves:
-            raise ValueError("mission_benchmark: the initial policy has no move to cut; pass no_fly_edges")
-        no_fly_edges = [moves[0]]
+    no_fly_edges = _first_move_cut(path) if no_fly_edges is None else no_fly_edges
     no_fly_edges = np.asarray(no_fly_edges, dtype=np.int64).reshape(-1, 2)
-
-    def replan_edges() -> float:
-        planner = MissionPlanner(graph, spec, solver="sweep")
-        planner.plan(s0)
-        t0 = time.perf_counter()
-        planner.remove_edges(no_fly_edges, s0)
-        return time.perf_counter() - t0
-
-    replan_edge_s = float(np.median([replan_edges() for _ in range(max(1, repeats))]))
-    step_overhead = (step_overhead_benchmark(graph, spec, s0, no_fly_edges) if measure_step_overhead else {})
-
     if victim_state is None:
-        mid = path.states[min(victim_after_steps, len(path.states) - 1)]
-        victim_state = problem.decode(mid)
-    if new_victim is None:
-        taken = {spec.hospital_vertex, *(v.vertex for v in spec.victims)}
-        home = graph.positions[spec.hospital_vertex, :2]
-        far = np.argsort(-np.linalg.norm(graph.positions[:, :2] - home, axis=1))
-        new_vertex = int(next(v for v in far if int(v) not in taken))
-        new_victim = Victim(f"new-{new_vertex}", new_vertex)
+        victim_state = problem.decode(path.states[min(victim_after_steps, len(path.states) - 1)])
+    new_victim = _farthest_new_victim(graph, spec) if new_victim is None else new_victim
 
-    def replan_victim() -> float:
-        planner = MissionPlanner(graph, spec, solver="sweep")
-        planner.plan(s0)
-        t0 = time.perf_counter()
-        planner.add_victim(new_victim, victim_state)
-        return time.perf_counter() - t0
+    def replan_s(event) -> float:
+        """Median time of `event(planner)` on a planner that has just planned from s0 with the sweep."""
+        def once() -> float:
+            planner = MissionPlanner(graph, spec, solver="sweep")
+            planner.plan(s0)
+            t0 = time.perf_counter()
+            event(planner)
+            return time.perf_counter() - t0
+        return float(np.median([once() for _ in range(max(1, repeats))]))
 
-    replan_victim_s = float(np.median([replan_victim() for _ in range(max(1, repeats))]))
-
-    # Labelled SSiPP with each heuristic; the best is the fastest to a complete policy.
-    ssipp_runs = {}
-    for name in ssipp_heuristics:
-        solver = LabelledSSiPPSolver(heuristic_factory(name), depth=1 if name != "travel" else ssipp_depth,
-                                     seed=seed)
-        t0 = time.perf_counter()
-        result = solver.solve(problem, s0, ssipp_budget_s)
-        ssipp_runs[name] = {"seconds": time.perf_counter() - t0, "complete": result.complete,
-                            "value_gap": result.start_value - exact_value, "depth": solver.depth,
-                            "heuristic_evaluations": result.stats["heuristic_evaluations"],
-                            "states_solved": result.stats["states_solved"]}
-        if hasattr(solver.heuristic, "stats"):
-            ssipp_runs[name].update({k: v for k, v in solver.heuristic.stats().items()
-                                     if k in ("lp_solves", "lp_seconds")})
-    complete_runs = {k: v for k, v in ssipp_runs.items() if v["complete"]}
-    best = min(complete_runs or ssipp_runs, key=lambda k: (complete_runs or ssipp_runs)[k]["seconds"])
-
-    planner = MissionPlanner(graph, spec, solver="ssipp", heuristic=best,
-                             ssipp_depth=ssipp_runs[best]["depth"], seed=seed)
-    planner.plan(s0, ssipp_budget_s)
-    t0 = time.perf_counter()
-    replanned = planner.remove_edges(no_fly_edges, s0, ssipp_budget_s)
-    ssipp_replan_edge_s = time.perf_counter() - t0
-    cut_problem = MissionSSP(graph.without_edges(no_fly_edges), spec)
-    exact_after = FuelSweepSolver().solve(cut_problem, s0).start_value
-    fresh_replan_s = math.nan
-    if measure_fresh_replan:  # the same replan without reusing the old values, for comparison
-        fresh = LabelledSSiPPSolver(heuristic_factory(best), depth=ssipp_runs[best]["depth"], seed=seed)
-        t0 = time.perf_counter()
-        fresh.solve(MissionSSP(graph.without_edges(no_fly_edges), spec), s0, ssipp_budget_s)
-        fresh_replan_s = time.perf_counter() - t0
-
-    # h-roc per state, without its fuel cache, on states the search actually meets (in random order).
-    hroc = HRocHeuristic(problem, cache=False)
-    travel = TravelTimeHeuristic(problem)
-    candidates = np.nonzero(~np.isnan(replanned.value))[0]
-    _, _, cand_vertex, cand_flags = problem.components(candidates)
-    candidates = candidates[~problem.goal[cand_vertex, cand_flags]]
-    sample = rng.choice(candidates, size=min(hroc_samples, len(candidates)), replace=False)
-    t0 = time.perf_counter()
-    hroc_values = hroc.values(sample)
-    hroc_ms = (time.perf_counter() - t0) / max(len(sample), 1) * 1e3
-    sweep_ssipp_same_quality = abs(ssipp_runs[best]["value_gap"]) <= 1e-2 * max(1.0, abs(exact_value))
-    faster = "sweep" if (initial_s <= ssipp_runs[best]["seconds"] or not sweep_ssipp_same_quality
-                         or not ssipp_runs[best]["complete"]) else "ssipp"
+    replan_edge_s = replan_s(lambda planner: planner.remove_edges(no_fly_edges, s0))
+    step_overhead = (step_overhead_benchmark(graph, spec, s0, no_fly_edges) if measure_step_overhead else {})
+    replan_victim_s = replan_s(lambda planner: planner.add_victim(new_victim, victim_state))
+    ssipp_runs = _ssipp_runs(problem, s0, exact_value, ssipp_heuristics, ssipp_depth, ssipp_budget_s, seed)
+    best = _best_heuristic(ssipp_runs)
+    replan = _ssipp_edge_replan(graph, spec, s0, no_fly_edges, best, ssipp_runs[best]["depth"], ssipp_budget_s,
+                                seed, measure_fresh_replan)
+    replanned = replan.pop("replanned")
+    sample = _search_states(problem, replanned, rng, hroc_samples)
+    heuristics = _heuristics_on(problem, policy, sample)
     return {
         "ssp_states": int(problem.n_states),
         "vertices": graph.n_vertices,
@@ -232,19 +176,105 @@ def mission_benchmark(graph: MissionGraph, spec: MissionSpec, start: MissionStat
         "ssipp_initial_s": ssipp_runs[best]["seconds"],
         "ssipp_heuristic": best,
         "ssipp_complete": ssipp_runs[best]["complete"],
-        "ssipp_replan_edge_s": ssipp_replan_edge_s,
-        "ssipp_replan_complete": replanned.complete,
-        "ssipp_replan_edge_fresh_s": fresh_replan_s,
-        "ssipp_replan_value_gap": replanned.start_value - exact_after,
+        **replan,
         "ssipp_runs": ssipp_runs,
-        "hroc_ms_per_state": hroc_ms,
+        "hroc_ms_per_state": heuristics.pop("hroc_ms_per_state"),
         "hroc_ms_per_state_in_search": (1e3 * ssipp_runs["hroc"]["lp_seconds"] / max(ssipp_runs["hroc"]["lp_solves"], 1)
                                         if "hroc" in ssipp_runs else math.nan),
-        "hroc_mean_s": float(np.mean(hroc_values)) if len(sample) else math.nan,
-        "travel_mean_s": float(np.mean(travel.values(sample))) if len(sample) else math.nan,
-        "vstar_mean_s": float(np.mean(policy.value[sample])) if len(sample) else math.nan,
-        "solver": faster,
+        **heuristics,
+        "solver": _faster_solver(initial_s, ssipp_runs[best], exact_value),
         "value_gap": ssipp_runs[best]["value_gap"],
         "compile_s": compile_s,
         **step_overhead,
     }
+
+
+def _first_move_cut(path) -> list[tuple[int, int]]:
+    """The paper's no-fly variant: the edge of the initial policy's first move."""
+    moves = [(a, b) for a, b in zip(path.vertices, path.vertices[1:]) if a != b]
+    if not moves:
+        raise ValueError("mission_benchmark: the initial policy has no move to cut; pass no_fly_edges")
+    return [moves[0]]
+
+
+def _farthest_new_victim(graph: MissionGraph, spec: MissionSpec) -> Victim:
+    """A victim at the vertex farthest from the hospital that is neither the hospital nor a victim's."""
+    taken = {spec.hospital_vertex, *(v.vertex for v in spec.victims)}
+    home = graph.positions[spec.hospital_vertex, :2]
+    far = np.argsort(-np.linalg.norm(graph.positions[:, :2] - home, axis=1))
+    new_vertex = int(next(v for v in far if int(v) not in taken))
+    return Victim(f"new-{new_vertex}", new_vertex)
+
+
+def _ssipp_runs(problem: MissionSSP, s0: int, exact_value: float, heuristics: tuple[str, ...], depth: int,
+                budget_s: float, seed: int) -> dict[str, dict]:
+    """Labelled SSiPP from s0 with each heuristic: time, completeness, value gap and search counts."""
+    runs = {}
+    for name in heuristics:
+        solver = LabelledSSiPPSolver(heuristic_factory(name), depth=1 if name != "travel" else depth, seed=seed)
+        t0 = time.perf_counter()
+        result = solver.solve(problem, s0, budget_s)
+        runs[name] = {"seconds": time.perf_counter() - t0, "complete": result.complete,
+                      "value_gap": result.start_value - exact_value, "depth": solver.depth,
+                      "heuristic_evaluations": result.stats["heuristic_evaluations"],
+                      "states_solved": result.stats["states_solved"]}
+        if hasattr(solver.heuristic, "stats"):
+            runs[name].update({k: v for k, v in solver.heuristic.stats().items() if k in ("lp_solves", "lp_seconds")})
+    return runs
+
+
+def _best_heuristic(runs: dict[str, dict]) -> str:
+    """The fastest heuristic among those that reached a complete policy (among all when none did)."""
+    pool = {k: v for k, v in runs.items() if v["complete"]} or runs
+    return min(pool, key=lambda k: pool[k]["seconds"])
+
+
+def _ssipp_edge_replan(graph: MissionGraph, spec: MissionSpec, s0: int, no_fly_edges: np.ndarray, best: str,
+                       depth: int, budget_s: float, seed: int, measure_fresh: bool) -> dict:
+    """SSiPP's replan after the cut, reusing its values, against the exact value of the cut graph; with
+    `measure_fresh`, the same replan without the old values for comparison. Also returns the replanned
+    solution under "replanned"."""
+    planner = MissionPlanner(graph, spec, solver="ssipp", heuristic=best, ssipp_depth=depth, seed=seed)
+    planner.plan(s0, budget_s)
+    t0 = time.perf_counter()
+    replanned = planner.remove_edges(no_fly_edges, s0, budget_s)
+    replan_s = time.perf_counter() - t0
+    cut_problem = MissionSSP(graph.without_edges(no_fly_edges), spec)
+    exact_after = FuelSweepSolver().solve(cut_problem, s0).start_value
+    fresh_s = math.nan
+    if measure_fresh:
+        fresh = LabelledSSiPPSolver(heuristic_factory(best), depth=depth, seed=seed)
+        t0 = time.perf_counter()
+        fresh.solve(MissionSSP(graph.without_edges(no_fly_edges), spec), s0, budget_s)
+        fresh_s = time.perf_counter() - t0
+    return {"ssipp_replan_edge_s": replan_s, "ssipp_replan_complete": replanned.complete,
+            "ssipp_replan_edge_fresh_s": fresh_s, "ssipp_replan_value_gap": replanned.start_value - exact_after,
+            "replanned": replanned}
+
+
+def _search_states(problem: MissionSSP, replanned, rng: np.random.Generator, samples: int) -> np.ndarray:
+    """Up to `samples` non-goal states the replan's search valued, in random order."""
+    candidates = np.nonzero(~np.isnan(replanned.value))[0]
+    _, _, cand_vertex, cand_flags = problem.components(candidates)
+    candidates = candidates[~problem.goal[cand_vertex, cand_flags]]
+    return rng.choice(candidates, size=min(samples, len(candidates)), replace=False)
+
+
+def _heuristics_on(problem: MissionSSP, policy, sample: np.ndarray) -> dict:
+    """h-roc's cost per state without its fuel cache, and the mean of h-roc, travel time and V* on `sample`."""
+    hroc = HRocHeuristic(problem, cache=False)
+    travel = TravelTimeHeuristic(problem)
+    t0 = time.perf_counter()
+    hroc_values = hroc.values(sample)
+    hroc_ms = (time.perf_counter() - t0) / max(len(sample), 1) * 1e3
+    some = len(sample) > 0
+    return {"hroc_ms_per_state": hroc_ms,
+            "hroc_mean_s": float(np.mean(hroc_values)) if some else math.nan,
+            "travel_mean_s": float(np.mean(travel.values(sample))) if some else math.nan,
+            "vstar_mean_s": float(np.mean(policy.value[sample])) if some else math.nan}
+
+
+def _faster_solver(sweep_s: float, best_run: dict, exact_value: float) -> str:
+    """"ssipp" only when its best heuristic reached a complete policy of the sweep's value sooner."""
+    same_quality = abs(best_run["value_gap"]) <= 1e-2 * max(1.0, abs(exact_value))
+    return "ssipp" if (sweep_s > best_run["seconds"] and same_quality and best_run["complete"]) else "sweep"

@@ -30,6 +30,7 @@ found equal, without an LP.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import highspy
 import numpy as np
@@ -85,6 +86,163 @@ class _LpBuilder:
         return a
 
 
+@dataclass
+class _HRocRows:
+    """The LP's rows: one per vertex, fuel level and ceiling level; capacity [F, T]; attempted [i, F/T];
+    and the tie rows that couple the projections (one per fuel drop, one for the pick-ups, one per
+    ceiling precondition class, and the give-up and finish ties)."""
+
+    vertex: np.ndarray
+    fuel: np.ndarray
+    ceiling: np.ndarray
+    cap: np.ndarray
+    att: np.ndarray
+    fuel_tie: dict[int, int]
+    pick_tie: int
+    # Ceiling precondition classes: ("any", 0) = any ceiling; ("free", j) = index >= j; ("pen", j) = index < j.
+    ceiling_class: dict[tuple[str, int], int]
+    giveup_vertex_tie: int
+    giveup_cap_tie: int
+    giveup_att_tie: np.ndarray
+    finish_att_tie: np.ndarray
+
+    @classmethod
+    def allocate(cls, b: "_LpBuilder", p: MissionSSP) -> "_HRocRows":
+        n_vic = p.n_victims
+        vertex, fuel, ceiling = b.new_rows(p.n_vertices), b.new_rows(p.n_levels), b.new_rows(p.n_ceilings)
+        cap = b.new_rows(2) if n_vic else np.zeros(0, np.int64)
+        att = b.new_rows(2 * n_vic).reshape(n_vic, 2)
+        drops = np.unique(p.edge_levels)
+        fuel_tie = dict(zip(drops.tolist(), b.new_rows(len(drops)).tolist()))
+        pick_tie = int(b.new_rows(1)[0]) if n_vic else -1
+        ceiling_class = {("any", 0): int(b.new_rows(1)[0])}
+        giveup_vertex_tie = int(b.new_rows(1)[0])
+        giveup_cap_tie = int(b.new_rows(1)[0]) if n_vic else -1
+        return cls(vertex, fuel, ceiling, cap, att, fuel_tie, pick_tie, ceiling_class, giveup_vertex_tie,
+                   giveup_cap_tie, b.new_rows(n_vic), b.new_rows(n_vic))
+
+
+def _add_move_columns(b: "_LpBuilder", rows: _HRocRows, p: MissionSSP) -> None:
+    """Moves, split by whether the ceiling decides the cloud penalty of their source vertex (a new
+    ceiling class gets its tie row the first time it is met)."""
+    spec, n_c = p.spec, p.n_ceilings
+    below = np.searchsorted(p.ceilings_m, p.graph.altitudes[p.edge_source], side="left")
+    pm = spec.move_success
+    costs, entries, vals = [], [], []
+    for j in np.unique(below):
+        sel = np.nonzero(below == j)[0]
+        if j == 0 or j == n_c:
+            variants = [("any", 0, float(spec.cloud_penalty_s) * (j == n_c))]
+        else:
+            variants = [("free", int(j), 0.0), ("pen", int(j), float(spec.cloud_penalty_s))]
+        for kind, jj, penalty in variants:
+            key = (kind, jj)
+            if key not in rows.ceiling_class:
+                rows.ceiling_class[key] = int(b.new_rows(1)[0])
+            tie = np.array([rows.fuel_tie[int(k)] for k in p.edge_levels[sel]])
+            costs.append(p.edge_time_s[sel] + penalty)
+            entries.append(np.column_stack([rows.vertex[p.edge_source[sel]], rows.vertex[p.edge_target[sel]],
+                                            tie, np.full(len(sel), rows.ceiling_class[key])]))
+            vals.append(np.tile([pm, -pm, -1.0, -1.0], (len(sel), 1)))
+    if costs:
+        b.add_cols(np.concatenate(costs), np.concatenate(entries), np.concatenate(vals))
+
+
+def _add_pickup_columns(b: "_LpBuilder", rows: _HRocRows, p: MissionSSP) -> None:
+    spec = p.spec
+    if not p.n_victims:
+        return
+    pp = spec.pickup_capacity_success
+    cap_f, cap_t = int(rows.cap[0]), int(rows.cap[1])
+    for i in range(p.n_victims):
+        shared = [(cap_f, pp), (cap_t, -pp), (rows.pick_tie, -1.0), (rows.ceiling_class[("any", 0)], -1.0)]
+        b.add_col(spec.pickup_cost_s, shared + [(int(rows.att[i, 0]), 1.0), (int(rows.att[i, 1]), -1.0)])
+        if spec.retry_failed_pickup:
+            b.add_col(spec.pickup_cost_s, shared)  # attempted already: no attempted_i change
+
+
+def _add_termination_columns(b: "_LpBuilder", rows: _HRocRows, p: MissionSSP) -> None:
+    """Give-up anywhere (cost d), finishing only at the hospital."""
+    spec, n_vic = p.spec, p.n_victims
+    hospital = int(rows.vertex[spec.hospital_vertex])
+    b.add_col(spec.dead_end_cost_s, [(rows.giveup_vertex_tie, -1.0)]
+              + ([(rows.giveup_cap_tie, -1.0)] if n_vic else []) + [(int(r), -1.0) for r in rows.giveup_att_tie])
+    for v in range(p.n_vertices):
+        b.add_col(0.0, [(int(rows.vertex[v]), 1.0), (rows.giveup_vertex_tie, 1.0)])
+    if n_vic == 0:
+        b.add_col(0.0, [(hospital, 1.0)])
+        return
+    cap_f, cap_t = int(rows.cap[0]), int(rows.cap[1])
+    b.add_col(0.0, [(hospital, 1.0), (cap_t, 1.0)] + [(int(r), -1.0) for r in rows.finish_att_tie])
+    b.add_col(0.0, [(hospital, 1.0), (cap_f, 1.0)] + [(int(rows.att[i, 1]), 1.0) for i in range(n_vic)])
+    b.add_col(0.0, [(cap_f, 1.0), (rows.giveup_cap_tie, 1.0)])
+    b.add_col(0.0, [(cap_t, 1.0), (rows.giveup_cap_tie, 1.0)])
+    for i in range(n_vic):
+        for value_row in rows.att[i]:
+            b.add_col(0.0, [(int(value_row), 1.0), (int(rows.giveup_att_tie[i]), 1.0)])
+            b.add_col(0.0, [(int(value_row), 1.0), (int(rows.finish_att_tie[i]), 1.0)])
+
+
+def _add_fuel_projection(b: "_LpBuilder", rows: _HRocRows, p: MissionSSP) -> None:
+    """One column per (level, drop); pick-ups drop k_s or k_f."""
+    n_lv = p.n_levels
+    fuel = rows.fuel
+    for k, tie in rows.fuel_tie.items():
+        levels = np.arange(k, n_lv)
+        if len(levels):
+            b.add_cols(np.zeros(len(levels)), np.column_stack([fuel[levels], fuel[levels - k],
+                                                               np.full(len(levels), tie)]),
+                       np.tile([1.0, -1.0, 1.0], (len(levels), 1)))
+    if p.n_victims:
+        pp = p.spec.pickup_capacity_success
+        ks, kf = p.pickup_levels_success, p.pickup_levels_failure
+        for f in range(p.pickup_min_level, n_lv):
+            entries = [(int(fuel[f]), 1.0), (rows.pick_tie, 1.0)]
+            if ks == kf:
+                entries.append((int(fuel[f - ks]), -1.0))
+            else:
+                entries += [(int(fuel[f - ks]), -pp), (int(fuel[f - kf]), -(1.0 - pp))]
+            b.add_col(0.0, entries)
+    for f in range(n_lv):
+        b.add_col(0.0, [(int(fuel[f]), 1.0)])
+
+
+def _add_ceiling_projection(b: "_LpBuilder", rows: _HRocRows, p: MissionSSP) -> None:
+    """Every action moves the ceiling alike; columns per (ceiling, class)."""
+    n_c, pc = p.n_ceilings, p.ceiling_matrix
+    for (kind, j), tie in rows.ceiling_class.items():
+        allowed = range(n_c) if kind == "any" else (range(j, n_c) if kind == "free" else range(0, j))
+        for c in allowed:
+            entries = [(int(rows.ceiling[c2]), (1.0 if c2 == c else 0.0) - pc[c, c2]) for c2 in range(n_c)]
+            b.add_col(0.0, entries + [(tie, 1.0)])
+    for c in range(n_c):
+        b.add_col(0.0, [(int(rows.ceiling[c]), 1.0)])
+
+
+def _highs_model(a, costs) -> "highspy._Highs":
+    """HiGHS holding min c x s.t. A x = 0, x >= 0 (the right-hand side is set per query)."""
+    lp = highspy.HighsLp()
+    lp.num_col_ = a.shape[1]
+    lp.num_row_ = a.shape[0]
+    lp.col_cost_ = np.asarray(costs, np.float64)
+    lp.col_lower_ = np.zeros(a.shape[1])
+    lp.col_upper_ = np.full(a.shape[1], highspy.kHighsInf)
+    lp.row_lower_ = np.zeros(a.shape[0])
+    lp.row_upper_ = np.zeros(a.shape[0])
+    lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+    lp.a_matrix_.start_ = a.indptr.astype(np.int32)
+    lp.a_matrix_.index_ = a.indices.astype(np.int32)
+    lp.a_matrix_.value_ = a.data.astype(np.float64)
+    # The core class: the Python wrapper's constructor prints a banner on stdout, which would
+    # corrupt one-JSON-line benchmark output; the methods used here are the same.
+    highs = highspy._Highs()
+    for option, value in (("output_flag", False), ("presolve", "off"), ("solver", "simplex"),
+                          ("threads", 1), ("random_seed", 0)):
+        highs.setOptionValue(option, value)
+    highs.passModel(lp)
+    return highs
+
+
 class HRocHeuristic:
     """h-roc over a persistent, warm-started HiGHS model (see module docstring)."""
 
@@ -103,127 +261,18 @@ class HRocHeuristic:
 
     # ------------------------------------------------------------------ LP
     def _build(self) -> None:
-        p = self.problem
-        spec = p.spec
         b = _LpBuilder()
-        n_v, n_lv, n_c, n_vic = p.n_vertices, p.n_levels, p.n_ceilings, p.n_victims
-        vertex_rows = b.new_rows(n_v)
-        fuel_rows = b.new_rows(n_lv)
-        ceiling_rows = b.new_rows(n_c)
-        cap_rows = b.new_rows(2) if n_vic else np.zeros(0, np.int64)  # [F, T]
-        att_rows = b.new_rows(2 * n_vic).reshape(n_vic, 2)  # [i, F/T]
-        drops = np.unique(p.edge_levels)
-        fuel_tie = dict(zip(drops.tolist(), b.new_rows(len(drops)).tolist()))
-        pick_tie = int(b.new_rows(1)[0]) if n_vic else -1
-        # Ceiling precondition classes: 0 = any ceiling; (free, j) = index >= j; (pen, j) = index < j.
-        ceiling_class = {("any", 0): int(b.new_rows(1)[0])}
-        giveup_vertex_tie = int(b.new_rows(1)[0])
-        giveup_cap_tie = int(b.new_rows(1)[0]) if n_vic else -1
-        giveup_att_tie = b.new_rows(n_vic)
-        finish_att_tie = b.new_rows(n_vic)
-
-        # Moves, split by whether the ceiling decides the cloud penalty of their source vertex.
-        below = np.searchsorted(p.ceilings_m, p.graph.altitudes[p.edge_source], side="left")
-        pm = spec.move_success
-        costs, rows, vals = [], [], []
-        for j in np.unique(below):
-            sel = np.nonzero(below == j)[0]
-            if j == 0 or j == n_c:
-                variants = [("any", 0, float(spec.cloud_penalty_s) * (j == n_c))]
-            else:
-                variants = [("free", int(j), 0.0), ("pen", int(j), float(spec.cloud_penalty_s))]
-            for kind, jj, penalty in variants:
-                key = (kind, jj)
-                if key not in ceiling_class:
-                    ceiling_class[key] = int(b.new_rows(1)[0])
-                tie = np.array([fuel_tie[int(k)] for k in p.edge_levels[sel]])
-                costs.append(p.edge_time_s[sel] + penalty)
-                rows.append(np.column_stack([vertex_rows[p.edge_source[sel]], vertex_rows[p.edge_target[sel]],
-                                             tie, np.full(len(sel), ceiling_class[key])]))
-                vals.append(np.tile([pm, -pm, -1.0, -1.0], (len(sel), 1)))
-        if costs:
-            b.add_cols(np.concatenate(costs), np.concatenate(rows), np.concatenate(vals))
-
-        any_class = ceiling_class[("any", 0)]
-        pp = spec.pickup_capacity_success
-        if n_vic:
-            cap_f, cap_t = int(cap_rows[0]), int(cap_rows[1])
-            for i in range(n_vic):
-                shared = [(cap_f, pp), (cap_t, -pp), (pick_tie, -1.0), (any_class, -1.0)]
-                b.add_col(spec.pickup_cost_s, shared + [(int(att_rows[i, 0]), 1.0), (int(att_rows[i, 1]), -1.0)])
-                if spec.retry_failed_pickup:
-                    b.add_col(spec.pickup_cost_s, shared)  # attempted already: no attempted_i change
-
-        # Termination: give-up anywhere (cost d), finishing only at the hospital.
-        hospital = int(vertex_rows[spec.hospital_vertex])
-        b.add_col(spec.dead_end_cost_s, [(giveup_vertex_tie, -1.0)] + ([(giveup_cap_tie, -1.0)] if n_vic else [])
-                  + [(int(r), -1.0) for r in giveup_att_tie])
-        for v in range(n_v):
-            b.add_col(0.0, [(int(vertex_rows[v]), 1.0), (giveup_vertex_tie, 1.0)])
-        if n_vic == 0:
-            b.add_col(0.0, [(hospital, 1.0)])
-        else:
-            b.add_col(0.0, [(hospital, 1.0), (cap_t, 1.0)] + [(int(r), -1.0) for r in finish_att_tie])
-            b.add_col(0.0, [(hospital, 1.0), (cap_f, 1.0)] + [(int(att_rows[i, 1]), 1.0) for i in range(n_vic)])
-            b.add_col(0.0, [(cap_f, 1.0), (giveup_cap_tie, 1.0)])
-            b.add_col(0.0, [(cap_t, 1.0), (giveup_cap_tie, 1.0)])
-            for i in range(n_vic):
-                for value_row in att_rows[i]:
-                    b.add_col(0.0, [(int(value_row), 1.0), (int(giveup_att_tie[i]), 1.0)])
-                    b.add_col(0.0, [(int(value_row), 1.0), (int(finish_att_tie[i]), 1.0)])
-
-        # Fuel projection: one column per (level, drop); pick-ups drop k_s or k_f.
-        for k, tie in fuel_tie.items():
-            levels = np.arange(k, n_lv)
-            if len(levels):
-                b.add_cols(np.zeros(len(levels)), np.column_stack([fuel_rows[levels], fuel_rows[levels - k],
-                                                                   np.full(len(levels), tie)]),
-                           np.tile([1.0, -1.0, 1.0], (len(levels), 1)))
-        if n_vic:
-            ks, kf = p.pickup_levels_success, p.pickup_levels_failure
-            for f in range(p.pickup_min_level, n_lv):
-                entries = [(int(fuel_rows[f]), 1.0), (pick_tie, 1.0)]
-                if ks == kf:
-                    entries.append((int(fuel_rows[f - ks]), -1.0))
-                else:
-                    entries += [(int(fuel_rows[f - ks]), -pp), (int(fuel_rows[f - kf]), -(1.0 - pp))]
-                b.add_col(0.0, entries)
-        for f in range(n_lv):
-            b.add_col(0.0, [(int(fuel_rows[f]), 1.0)])
-
-        # Ceiling projection: every action moves the ceiling alike; columns per (ceiling, class).
-        pc = p.ceiling_matrix
-        for (kind, j), tie in ceiling_class.items():
-            allowed = range(n_c) if kind == "any" else (range(j, n_c) if kind == "free" else range(0, j))
-            for c in allowed:
-                entries = [(int(ceiling_rows[c2]), (1.0 if c2 == c else 0.0) - pc[c, c2]) for c2 in range(n_c)]
-                b.add_col(0.0, entries + [(tie, 1.0)])
-        for c in range(n_c):
-            b.add_col(0.0, [(int(ceiling_rows[c]), 1.0)])
-
+        rows = _HRocRows.allocate(b, self.problem)
+        _add_move_columns(b, rows, self.problem)
+        _add_pickup_columns(b, rows, self.problem)
+        _add_termination_columns(b, rows, self.problem)
+        _add_fuel_projection(b, rows, self.problem)
+        _add_ceiling_projection(b, rows, self.problem)
         a = b.matrix()
-        lp = highspy.HighsLp()
-        lp.num_col_ = a.shape[1]
-        lp.num_row_ = a.shape[0]
-        lp.col_cost_ = np.asarray(b.costs, np.float64)
-        lp.col_lower_ = np.zeros(a.shape[1])
-        lp.col_upper_ = np.full(a.shape[1], highspy.kHighsInf)
-        lp.row_lower_ = np.zeros(a.shape[0])
-        lp.row_upper_ = np.zeros(a.shape[0])
-        lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
-        lp.a_matrix_.start_ = a.indptr.astype(np.int32)
-        lp.a_matrix_.index_ = a.indices.astype(np.int32)
-        lp.a_matrix_.value_ = a.data.astype(np.float64)
-        # The core class: the Python wrapper's constructor prints a banner on stdout, which would
-        # corrupt one-JSON-line benchmark output; the methods used here are the same.
-        self._highs = highspy._Highs()
-        for option, value in (("output_flag", False), ("presolve", "off"), ("solver", "simplex"),
-                              ("threads", 1), ("random_seed", 0)):
-            self._highs.setOptionValue(option, value)
-        self._highs.passModel(lp)
+        self._highs = _highs_model(a, b.costs)
         self.n_lp_rows, self.n_lp_cols = a.shape
-        self._vertex_rows, self._fuel_rows, self._ceiling_rows = vertex_rows, fuel_rows, ceiling_rows
-        self._cap_rows, self._att_rows = cap_rows, att_rows
+        self._vertex_rows, self._fuel_rows, self._ceiling_rows = rows.vertex, rows.fuel, rows.ceiling
+        self._cap_rows, self._att_rows = rows.cap, rows.att
         self._active_rows = np.zeros(0, dtype=np.int32)
 
     def _rhs_rows(self, sid: int) -> np.ndarray:

@@ -160,13 +160,10 @@ def _check_solved(model, root, values, solved, epsilon, mark, stamp, max_actions
     expand_inconsistent: keep traversing below an inconsistent state (as the labelled SSiPP of
     Trevizan's mdp-lib does) instead of stopping there (LRTDP), so one failed check backs up the
     whole current greedy envelope; on the mission SSP both choices cut the number of trials."""
-    n_m = model[3]
-    n_v = model[2]
-    goal = model[19]
-    act, cost, ostart, osid, oprob = buffers(max_actions)
-    q = np.empty(max_actions, np.float64)
     if solved[root]:
         return 1, 0
+    act, cost, ostart, osid, oprob = buffers(max_actions)
+    q = np.empty(max_actions, np.float64)
     stack = np.empty(64, np.int64)      # the DFS path
     next_child = np.empty(64, np.int64)  # per path entry: its next child in `pool`
     end_child = np.empty(64, np.int64)
@@ -189,33 +186,10 @@ def _check_solved(model, root, values, solved, epsilon, mark, stamp, max_actions
                 end_child = _grown(end_child, depth)
             stack[depth] = s
             next_child[depth] = pool_top
-            if not goal[(s // n_m) % n_v, s % n_m]:
-                na = q_values(model, s, values, act, cost, ostart, osid, oprob, q)
-                unknown = False
-                for i in range(na):
-                    if np.isnan(q[i]):
-                        unknown = True
-                if unknown:
-                    for j in range(ostart[na]):
-                        t = osid[j]
-                        if np.isnan(values[t]) and n_missing < missing.shape[0]:
-                            missing[n_missing] = t
-                            n_missing += 1
-                else:
-                    best = 0
-                    for i in range(1, na):
-                        if q[i] < q[best]:
-                            best = i
-                    expand = True
-                    if abs(q[best] - values[s]) > epsilon:
-                        consistent = False
-                        expand = expand_inconsistent
-                    if expand:
-                        for j in range(ostart[best], ostart[best + 1]):
-                            if pool_top == pool.shape[0]:
-                                pool = _grown(pool, pool_top)
-                            pool[pool_top] = osid[j]
-                            pool_top += 1
+            pool, pool_top, n_missing, state_consistent = _push_greedy_successors(
+                model, s, values, epsilon, expand_inconsistent, act, cost, ostart, osid, oprob, q, pool, pool_top,
+                missing, n_missing)
+            consistent = consistent and state_consistent
             end_child[depth] = pool_top
             depth += 1
         if depth == 0:
@@ -240,7 +214,51 @@ def _check_solved(model, root, values, solved, epsilon, mark, stamp, max_actions
         for i in range(n_closed):
             solved[closed[i]] = True
         return 1, 0
-    for i in range(n_closed):  # post-order: successors before the states that lead to them
+    _back_up_post_order(model, closed, n_closed, values, act, cost, ostart, osid, oprob, q)
+    return 0, 0
+
+
+@njit(cache=True)
+def _push_greedy_successors(model, s, values, epsilon, expand_inconsistent, act, cost, ostart, osid, oprob, q,
+                            pool, pool_top, missing, n_missing):
+    """One state of the check: a goal has no successors; a state with a successor of unknown value
+    lists those in `missing`; otherwise its greedy action's outcomes go on `pool` (unless it is
+    epsilon-inconsistent and `expand_inconsistent` is off). Returns (pool, pool_top, n_missing,
+    whether s is consistent)."""
+    n_m, n_v, goal = model[3], model[2], model[19]
+    if goal[(s // n_m) % n_v, s % n_m]:
+        return pool, pool_top, n_missing, True
+    na = q_values(model, s, values, act, cost, ostart, osid, oprob, q)
+    unknown = False
+    for i in range(na):
+        if np.isnan(q[i]):
+            unknown = True
+    if unknown:
+        for j in range(ostart[na]):
+            t = osid[j]
+            if np.isnan(values[t]) and n_missing < missing.shape[0]:
+                missing[n_missing] = t
+                n_missing += 1
+        return pool, pool_top, n_missing, True
+    best = 0
+    for i in range(1, na):
+        if q[i] < q[best]:
+            best = i
+    consistent = not abs(q[best] - values[s]) > epsilon   # as written, so a NaN value counts as consistent
+    if consistent or expand_inconsistent:
+        for j in range(ostart[best], ostart[best + 1]):
+            if pool_top == pool.shape[0]:
+                pool = _grown(pool, pool_top)
+            pool[pool_top] = osid[j]
+            pool_top += 1
+    return pool, pool_top, n_missing, consistent
+
+
+@njit(cache=True)
+def _back_up_post_order(model, closed, n_closed, values, act, cost, ostart, osid, oprob, q):
+    """Bellman backups of the closed states in post-order: successors before the states that lead to them."""
+    n_m, n_v, goal = model[3], model[2], model[19]
+    for i in range(n_closed):
         s = closed[i]
         if goal[(s // n_m) % n_v, s % n_m]:
             continue
@@ -250,7 +268,6 @@ def _check_solved(model, root, values, solved, epsilon, mark, stamp, max_actions
             if q[k] < best:
                 best = q[k]
         values[s] = best
-    return 0, 0
 
 
 @dataclass
