@@ -193,8 +193,7 @@ def test_at_rest_closer_than_a_hop_the_controller_creeps_on_the_noise_and_lands(
 def _shield(nav, world, action, n, e, h, yaw, v):
     from planners.heli.steering import zone_shield
 
-    circ, verts, offs, lims, boxes = world.zones.packed()
-    return Action(int(zone_shield(int(action), n, e, h, yaw, v, circ, verts, offs, lims, boxes, nav._P)))
+    return Action(int(zone_shield(int(action), n, e, h, yaw, v, tuple(world.zones.packed()), nav._P)))
 
 
 def test_the_no_fly_zone_shield_by_hand(world):

@@ -17,7 +17,7 @@ import numpy as np
 from numba import njit
 
 from planners.heli.guide import discounted_value, nearest_site, steps_to_go_one
-from planners.heli.steering import LAND, over_zone, steer_one, surface_at, zone_shield
+from planners.heli.steering import LAND, ground_at, over_zone, steer_one, zone_shield
 from scenarios.collision import terrain_clearance_kernel
 from scenarios.helicopter import eq2_step
 from scenarios.jit import FASTMATH
@@ -59,6 +59,18 @@ def hit_codes(points, W, radius):
     return out
 
 
+@njit(cache=True, inline="always")
+def terrain_of(W):
+    """The terrain raster of the world tuple, as steering takes it."""
+    return W[0], W[1], W[2], W[3]
+
+
+@njit(cache=True, inline="always")
+def zones_of(W):
+    """The active no-fly zones of the world tuple, as steering takes them."""
+    return W[11], W[12], W[13], W[14], W[15]
+
+
 @njit(cache=True, fastmath=FASTMATH, inline="always")
 def value_to_go(n, e, h, yaw, Q, G):
     sites, targets, landing, ctg = G
@@ -70,13 +82,10 @@ def value_to_go(n, e, h, yaw, Q, G):
 @njit(cache=True, fastmath=FASTMATH, inline="always")
 def transition_reward(src, k, dst, j, action, hit, Q, W, L, G):
     """Reward, terminal flag and outcome of src[k] --action--> dst[j] (hit = collision code of dst[j])."""
-    z, zn0, ze0, zcell = W[0], W[1], W[2], W[3]
     if action == LAND:
-        lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy = L
         n, e = src[k, 0], src[k, 1]
-        agl = src[k, 2] - surface_at(z, zn0, ze0, zcell, n, e)
-        ok = src[k, 4] < Q[Q_LAND_SPEED] and agl <= Q[Q_LAND_AGL] and \
-            over_zone(lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, n, e)
+        agl = src[k, 2] - ground_at(terrain_of(W), n, e)
+        ok = src[k, 4] < Q[Q_LAND_SPEED] and agl <= Q[Q_LAND_AGL] and over_zone(L, n, e)
         if ok:
             return Q[Q_LAND_OK], True, OUT_LANDED
         return Q[Q_LAND_FAIL], True, OUT_LAND_FAILED
@@ -150,14 +159,11 @@ def step_kernel(states, actions, action_ids, rates, ctrl_sigma, obs_sigma, rng, 
 @njit(cache=True, fastmath=FASTMATH, inline="always")
 def policy_one(states, k, Q, W, L, G, P):
     """The rollout policy at row k: the region's target, then the steering controller (Action value)."""
-    z, zn0, ze0, zcell = W[0], W[1], W[2], W[3]
-    circ, verts, offs, lims, boxes = W[11], W[12], W[13], W[14], W[15]
-    lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy = L
     sites, targets, landing, ctg = G
     i, _ = nearest_site(sites, Q[Q_METRIC_3D] > 0.5, states[k, 0], states[k, 1], states[k, 2])
     return steer_one(states[k, 0], states[k, 1], states[k, 2], states[k, 3], states[k, 4],
                      targets[i, 0], targets[i, 1], targets[i, 2], landing[i], Q[Q_CAN_LAND] > 0.5, Q[Q_CAPTURE],
-                     z, zn0, ze0, zcell, lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, circ, verts, offs, lims, boxes, P)
+                     terrain_of(W), L, zones_of(W), P)
 
 
 @njit(cache=True, nogil=True)
@@ -226,7 +232,7 @@ def rollout_kernel(states, depth, rates, ctrl_sigma, rng, Q, W, L, G, P, out_val
 def shield_refusals(states, action, W, P, out):
     """out[k]: would steering.zone_shield refuse `action` (an Action value) at row k -- fly the
     aircraft where it could no longer stop clear of an active no-fly zone, and closer to it?"""
-    circ, verts, offs, lims, boxes = W[11], W[12], W[13], W[14], W[15]
+    Z = zones_of(W)
     for k in range(states.shape[0]):
         out[k] = zone_shield(action, states[k, 0], states[k, 1], states[k, 2], states[k, 3], states[k, 4],
-                             circ, verts, offs, lims, boxes, P) != action
+                             Z, P) != action

@@ -21,6 +21,8 @@ model produces at every step, so it is a closed-loop policy.
 """
 from __future__ import annotations
 
+from collections import namedtuple
+
 import numpy as np
 from numba import njit
 
@@ -38,6 +40,21 @@ from scenarios.terrain import bilinear_at
 ACCELERATE, DECELERATE, CLIMB, DESCEND, TURN_LEFT, TURN_RIGHT, HOLD, LAND = range(8)
 LANDING_FAR_M = 2000.0  # beyond this the landing approach cruises like navigation
 
+# The kernels' world arrives as tuples (as in kernels.py): T the terrain raster (z, n0, e0, cell); L the
+# target landing zone's locator (scenarios.lz_locator arrays x0, y0, cell, nx, ny, start, tri, xy; empty
+# arrays: no landing target); Z the active no-fly zones (circ, verts, offs, lims, boxes). P holds the
+# steering parameters at the config.S_* indices.
+
+# Where the aircraft stands against its target, computed once per state and read by every rule.
+Situation = namedtuple("Situation", [
+    "n", "e", "h", "yaw", "v",
+    "ground", "agl",          # surface below and height above it
+    "d", "herr", "turn",      # distance and heading error to the target, the turn that reduces it
+    "slow", "moving",         # below creep speed (turns on the spot); not at rest
+    "floor_clear",            # the least height above the surface: the safety floor, or the final one
+    "alt_err", "step",        # height above the desired altitude; metres one step flies (one hop at rest)
+])
+
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")
 def surface_at(z, n0, e0, cell, n, e):
@@ -46,8 +63,15 @@ def surface_at(z, n0, e0, cell, n, e):
 
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")
-def over_zone(lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, n, e):
-    """Is (n, e) over the zone(s) of a landing-zone locator (scenarios.lz_locator arrays)?"""
+def ground_at(T, n, e):
+    z, n0, e0, cell = T
+    return surface_at(z, n0, e0, cell, n, e)
+
+
+@njit(cache=True, fastmath=FASTMATH, inline="always")
+def over_zone(L, n, e):
+    """Is (n, e) over the zone(s) of a landing-zone locator?"""
+    lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy = L
     if ltri.shape[0] == 0:
         return False
     return row_at(e, n, lx0, ly0, 1.0 / lcell, lnx, lny, lstart, ltri, lxy) >= 0
@@ -70,7 +94,7 @@ def brake_distance(v, dt, dv):
 
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")
-def envelope(n, e, h, yaw, step, reach, sample, floor_clear, dh_step, z, zn0, ze0, zcell):
+def envelope(n, e, h, yaw, step, reach, sample, floor_clear, dh_step, T):
     """Terrain ahead along `yaw` up to `reach`, flown at `step` metres per step.
 
     Returns (worst, worst_wait, worst_flat, next_need): the largest deficit (surface + floor_clear
@@ -81,10 +105,10 @@ def envelope(n, e, h, yaw, step, reach, sample, floor_clear, dh_step, z, zn0, ze
     worst = -np.inf
     worst_wait = -np.inf
     worst_flat = -np.inf
-    next_need = surface_at(z, zn0, ze0, zcell, n + step * ch, e + step * sh) + floor_clear
+    next_need = ground_at(T, n + step * ch, e + step * sh) + floor_clear
     x = min(step, reach)
     while True:
-        zx = surface_at(z, zn0, ze0, zcell, n + x * ch, e + x * sh) + floor_clear
+        zx = ground_at(T, n + x * ch, e + x * sh) + floor_clear
         m = max(np.floor(x / step + 1e-9), 1.0)  # whole steps flown before reaching x
         worst = max(worst, zx - (h + m * dh_step))
         worst_wait = max(worst_wait, zx - (h + (m - 1.0) * dh_step))
@@ -96,9 +120,10 @@ def envelope(n, e, h, yaw, step, reach, sample, floor_clear, dh_step, z, zn0, ze
 
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")
-def path_clearance(n, e, h, yaw, start, reach, step, circ, verts, offs, lims, boxes, margin):
+def path_clearance(n, e, h, yaw, start, reach, step, Z, margin):
     """The least clearance to the active no-fly zones of the straight path along `yaw` from
     `start` to `reach` metres out (sampled every `step` metres and at its end)."""
+    circ, verts, offs, lims, boxes = Z
     c = np.cos(yaw)
     s = np.sin(yaw)
     best = np.inf
@@ -112,7 +137,7 @@ def path_clearance(n, e, h, yaw, start, reach, step, circ, verts, offs, lims, bo
 
 
 @njit(cache=True, fastmath=FASTMATH)
-def zone_shield(a, n, e, h, yaw, v, circ, verts, offs, lims, boxes, P):
+def zone_shield(a, n, e, h, yaw, v, Z, P):
     """`a` (an Action value), or decelerate when `a` would fly the aircraft where it could no longer
     stop `SteeringParams.zone_keep_m` beyond its collision sphere from an active no-fly zone, and
     closer than it is now. The path judged is eq. 2's: this step at the old speed and heading, then
@@ -120,6 +145,7 @@ def zone_shield(a, n, e, h, yaw, v, circ, verts, offs, lims, boxes, P):
     action other than accelerate moves nothing this step and leaves at most the creep speed that the
     noise may give (a few metres of drift next step): it is refused only when that drift would reach
     the sphere itself, so a turn on the spot onto a detour is never refused for the margin alone."""
+    circ, verts, offs, lims, boxes = Z
     if a == LAND or a == DECELERATE or circ.shape[0] + offs.shape[0] - 1 <= 0:
         return a
     dt = P[S_DT]
@@ -137,23 +163,23 @@ def zone_shield(a, n, e, h, yaw, v, circ, verts, offs, lims, boxes, P):
         new_h = h - P[S_CLIMB] * dt
     if v < 0.5 and a != ACCELERATE:
         drift = dt * P[S_CREEP]
-        clear = path_clearance(n, e, new_h, new_yaw, 0.0, drift, 0.5 * radius, circ, verts, offs, lims, boxes, drift + radius)
+        clear = path_clearance(n, e, new_h, new_yaw, 0.0, drift, 0.5 * radius, Z, drift + radius)
         return DECELERATE if clear < radius else a
     keep = radius + P[S_ZONE_KEEP]
     after = min(v + dv, P[S_VMAX]) if a == ACCELERATE else v
     here = zone_clearance_one(n, e, h, circ, verts, offs, lims, boxes, keep)
     this_step = dt * v
-    clear = path_clearance(n, e, new_h, yaw, 0.0, this_step, 0.5 * keep, circ, verts, offs, lims, boxes, keep)
+    clear = path_clearance(n, e, new_h, yaw, 0.0, this_step, 0.5 * keep, Z, keep)
     c = np.cos(yaw)
     sn = np.sin(yaw)
     stop = path_clearance(n + this_step * c, e + this_step * sn, new_h, new_yaw, 0.0, brake_distance(after, dt, dv),
-                          0.5 * keep, circ, verts, offs, lims, boxes, keep)
+                          0.5 * keep, Z, keep)
     clear = min(clear, stop)
     return DECELERATE if clear < keep and clear < here else a
 
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")
-def creep(n, e, h, v, along, alt_err, alt_tol, agl, floor_clear, capture, ch, sh, z, zn0, ze0, zcell, P):
+def creep(s, along, alt_tol, capture, ch, sh, T, P):
     """Closer than one hop (the shortest controlled move) and facing the point, at noise-level
     speed: creep on the control noise. Every action but accelerate/decelerate leaves the speed to
     the noise (a few metres a step, forward only: the speed is clipped at 0), and the altitude
@@ -161,48 +187,40 @@ def creep(n, e, h, v, along, alt_err, alt_tol, agl, floor_clear, capture, ch, sh
     at the old speed) once this step reaches the point."""
     dt = P[S_DT]
     dh_step = P[S_CLIMB] * dt
-    if v >= 0.5 and dt * v >= along - capture:
+    if s.v >= 0.5 and dt * s.v >= along - capture:
         return DECELERATE
     # The ground a creeping step (at most creep speed) may reach, with the floor above it.
     reach = dt * P[S_CREEP]
-    ahead = max(surface_at(z, zn0, ze0, zcell, n, e),
-                surface_at(z, zn0, ze0, zcell, n + reach * ch, e + reach * sh)) + floor_clear
-    if alt_err > -alt_tol and h - dh_step >= ahead:
+    ahead = max(ground_at(T, s.n, s.e), ground_at(T, s.n + reach * ch, s.e + reach * sh)) + s.floor_clear
+    if s.alt_err > -alt_tol and s.h - dh_step >= ahead:
         return DESCEND
     return CLIMB
 
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")
-def steer_one(n, e, h, yaw, v, tn, te, th, landing, can_land, capture,
-              z, zn0, ze0, zcell, lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, circ, verts, offs, lims, boxes, P):
+def steer_one(n, e, h, yaw, v, tn, te, th, landing, can_land, capture, T, L, Z, P):
     """One action (scenarios.helicopter.Action value) for one state: the controller's (steer_plan)
     through the no-fly-zone shield (zone_shield). The route goes round the zones; the shield keeps
     the aircraft out while it turns onto the detour or waits for it (the mission planner replans
     beside the loop)."""
-    a = steer_plan(n, e, h, yaw, v, tn, te, th, landing, can_land, capture,
-                   z, zn0, ze0, zcell, lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, P)
-    return zone_shield(a, n, e, h, yaw, v, circ, verts, offs, lims, boxes, P)
+    a = steer_plan(n, e, h, yaw, v, tn, te, th, landing, can_land, capture, T, L, P)
+    return zone_shield(a, n, e, h, yaw, v, Z, P)
 
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")
-def steer_plan(n, e, h, yaw, v, tn, te, th, landing, can_land, capture,
-               z, zn0, ze0, zcell, lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, P):
+def steer_plan(n, e, h, yaw, v, tn, te, th, landing, can_land, capture, T, L, P):
     """The controller's action for one state, no-fly zones aside; see the module docstring."""
     dt = P[S_DT]
-    vmax = P[S_VMAX]
     dv = P[S_ACCEL] * dt
-    dh_step = P[S_CLIMB] * dt
-    sample = P[S_SAMPLE]
     floor_clear = P[S_SAFETY_CLEAR]
-    ground = surface_at(z, zn0, ze0, zcell, n, e)
+    ground = ground_at(T, n, e)
     agl = h - ground
     dn = tn - n
     de = te - e
     d = np.hypot(dn, de)
 
     # 1. land
-    if landing and can_land and v < P[S_LAND_SPEED] and agl <= P[S_LAND_AGL] and \
-            over_zone(lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, n, e):
+    if landing and can_land and v < P[S_LAND_SPEED] and agl <= P[S_LAND_AGL] and over_zone(L, n, e):
         return LAND
 
     hop = dt * dv
@@ -215,8 +233,19 @@ def steer_plan(n, e, h, yaw, v, tn, te, th, landing, can_land, capture,
     moving = v >= 0.5
     if agl < floor_clear:
         return CLIMB
+    alt_des = desired_altitude(n, e, ground, dn, de, d, th, landing, T, P)
+    s = Situation(n, e, h, yaw, v, ground, agl, d, herr, turn, slow, moving, floor_clear, h - alt_des,
+                  dt * v if moving else hop)
+    if landing and d < LANDING_FAR_M:
+        return approach_action(s, capture, T, L, P)
+    return en_route_action(s, T, P)
 
-    # Desired altitude: the highest surface on the way to the target plus the clearance.
+
+@njit(cache=True, fastmath=FASTMATH, inline="always")
+def desired_altitude(n, e, ground, dn, de, d, th, landing, T, P):
+    """The highest surface on the way to the target plus the clearance (shrinking to the final one
+    on the landing approach), and at least the target's altitude."""
+    sample = P[S_SAMPLE]
     clear = P[S_CRUISE_CLEAR]
     if landing:
         span = P[S_FINAL_RADIUS] - 100.0
@@ -231,137 +260,180 @@ def steer_plan(n, e, h, yaw, v, tn, te, th, landing, can_land, capture,
         sb = de / d
         x = sample
         while x <= window:
-            alt_des = max(alt_des, surface_at(z, zn0, ze0, zcell, n + x * cb, e + x * sb) + clear)
+            alt_des = max(alt_des, ground_at(T, n + x * cb, e + x * sb) + clear)
             x += sample
-    alt_err = h - alt_des
+    return alt_des
+
+
+@njit(cache=True, fastmath=FASTMATH, inline="always")
+def approach_action(s, capture, T, L, P):
+    """3. the approach: plan the along-track motion, then check the terrain over that motion only
+    (the aircraft stops at the touchdown point; what lies beyond it does not matter). "There":
+    within the capture radius of the touchdown point, or at rest anywhere over the zone."""
+    dt = P[S_DT]
+    ch = np.cos(s.yaw)
+    sh = np.sin(s.yaw)
+    over_here = s.slow and over_zone(L, s.n, s.e)
+    if s.d <= capture or over_here:
+        return touchdown_action(s, over_here, ch, sh, L, P)
+    dv = P[S_ACCEL] * dt
+    hop = dt * dv
+    along = s.d * np.cos(s.herr)
+    if s.slow and abs(s.herr) <= P[S_HEADING_TOL] and along < hop:
+        return creep(s, along, P[S_ALT_TOL], capture, ch, sh, T, P)
+    plan = approach_plan(s, along, P)
+    return approach_checked(s, plan, T, P)
+
+
+@njit(cache=True, fastmath=FASTMATH, inline="always")
+def touchdown_action(s, over_here, ch, sh, L, P):
+    """There: stop over the zone, then settle to the touchdown altitude."""
+    dt = P[S_DT]
     alt_tol = P[S_ALT_TOL]
-    step = dt * v if moving else hop
-
-    if landing and d < LANDING_FAR_M:
-        # 3. the approach: plan the along-track motion, then check the terrain over that motion only
-        # (the aircraft stops at the touchdown point; what lies beyond it does not matter).
-        # "There": within the capture radius of the touchdown point, or at rest anywhere over the zone.
-        ch = np.cos(yaw)
-        sh = np.sin(yaw)
-        over_here = slow and over_zone(lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, n, e)
-        if d <= capture or over_here:
-            # Over the zone where this step ends (it flies at the old speed): no need to stop first.
-            stays = over_zone(lx0, ly0, lcell, lnx, lny, lstart, ltri, lxy, n + dt * v * ch, e + dt * v * sh)
-            if moving and not (over_here and stays):
-                return DECELERATE
-            # At rest over the zone (flat by construction) the final floor holds wherever the
-            # aircraft stopped: with the safety floor it would hover forever just above 55 m AGL.
-            floor_here = P[S_FINAL_FLOOR] if over_here else floor_clear
-            if alt_err > alt_tol and agl - dh_step >= floor_here:
-                return DESCEND
-            if alt_err < -alt_tol:
-                return CLIMB
-            return DECELERATE  # at rest: holds the state
-        along = d * np.cos(herr)
-        if slow and abs(herr) <= P[S_HEADING_TOL] and along < hop:
-            return creep(n, e, h, v, along, alt_err, alt_tol, agl, floor_clear, capture, ch, sh, z, zn0, ze0, zcell, P)
-        plan = HOLD
-        if abs(herr) > P[S_STOP_TURN]:
-            plan = turn if slow else DECELERATE
-        else:
-            # Faster than one hop a step (20 m/s, give or take the noise): brake so as to reach it
-            # `slow_approach_hops` hops short of the point (config.SteeringParams: the last heading
-            # corrections are made close in).
-            fast = v > 1.5 * dv
-            slack = P[S_SLOW_HOPS] * hop if fast else 0.0
-            b_now = brake_distance(v, dt, dv)
-            e_brake = abs(along - slack - b_now)
-            e_hold = abs(along - slack - dt * v - b_now)
-            e_acc = abs(along - slack - dt * v - brake_distance(min(v + dv, vmax), dt, dv))
-            if moving and e_brake <= e_hold and e_brake <= e_acc:
-                plan = DECELERATE
-                # A heading correction is one step not braking: the slow steps' slack pays for it
-                # as long as the stop would not pass the point.
-                if fast and abs(herr) > P[S_HEADING_TOL] and along - dt * v - b_now >= -0.5 * hop:
-                    plan = HOLD
-            elif e_acc < e_hold and e_acc < e_brake and v < vmax - 0.5:
-                plan = ACCELERATE
-        if plan == DECELERATE:
-            fly = brake_distance(v, dt, dv)
-        elif plan == ACCELERATE:
-            fly = dt * v + brake_distance(min(v + dv, vmax), dt, dv)
-        elif plan == HOLD:
-            fly = dt * v + brake_distance(v, dt, dv)
-        else:
-            fly = 0.0  # turning on the spot
-        worst, worst_wait, worst_flat, next_need = -np.inf, -np.inf, -np.inf, -np.inf
-        if fly > 0.0:
-            worst, worst_wait, worst_flat, next_need = envelope(n, e, h, yaw, step, fly + sample, sample,
-                                                                floor_clear, dh_step, z, zn0, ze0, zcell)
-        if plan == DECELERATE:
-            if worst_flat > 0.0:
-                # Braking steps do not climb and the braking path is not clear as is. Climbing first
-                # flies one more step at this speed before braking: take whichever leaves the smaller
-                # deficit (at low speed braking usually wins: its path is short).
-                climb_first = envelope(n, e, h + dh_step, yaw, step, dt * v + fly + sample, sample, floor_clear,
-                                       dh_step, z, zn0, ze0, zcell)[2]
-                if climb_first < worst_flat:
-                    return CLIMB
-            return DECELERATE
-        if worst > 0.0:
-            return DECELERATE if moving else CLIMB
-        if worst_wait > 0.0:
-            return CLIMB
-        # Descend only when the planned path (flown without climbing, as braking does) stays clear.
-        descend_ok = (worst_flat + dh_step <= 0.0) and (agl - dh_step >= floor_clear)
-        if plan == TURN_LEFT or plan == TURN_RIGHT:
-            return plan
-        if abs(herr) > P[S_HEADING_TOL]:
-            return turn
-        if abs(alt_err) > alt_tol:
-            if alt_err < 0:
-                return CLIMB
-            if descend_ok:
-                return DESCEND
-        if plan == ACCELERATE:
-            return ACCELERATE
-        if not moving:
-            return DECELERATE
-        if alt_err < 0 or not descend_ok:
-            return CLIMB
+    # Over the zone where this step ends (it flies at the old speed): no need to stop first.
+    stays = over_zone(L, s.n + dt * s.v * ch, s.e + dt * s.v * sh)
+    if s.moving and not (over_here and stays):
+        return DECELERATE
+    # At rest over the zone (flat by construction) the final floor holds wherever the
+    # aircraft stopped: with the safety floor it would hover forever just above 55 m AGL.
+    floor_here = P[S_FINAL_FLOOR] if over_here else s.floor_clear
+    if s.alt_err > alt_tol and s.agl - P[S_CLIMB] * dt >= floor_here:
         return DESCEND
+    if s.alt_err < -alt_tol:
+        return CLIMB
+    return DECELERATE  # at rest: holds the state
 
-    # 2. terrain safety along the current heading (at rest: as if about to move at one step's speed)
-    worst, worst_wait, worst_flat, next_need = envelope(n, e, h, yaw, step, P[S_LOOKAHEAD], sample,
-                                                        floor_clear, dh_step, z, zn0, ze0, zcell)
-    if moving:
+
+@njit(cache=True, fastmath=FASTMATH, inline="always")
+def approach_plan(s, along, P):
+    """The along-track move of the approach: turn on the spot, brake, hold or accelerate."""
+    dt = P[S_DT]
+    vmax = P[S_VMAX]
+    dv = P[S_ACCEL] * dt
+    hop = dt * dv
+    v = s.v
+    if abs(s.herr) > P[S_STOP_TURN]:
+        return s.turn if s.slow else DECELERATE
+    # Faster than one hop a step (20 m/s, give or take the noise): brake so as to reach it
+    # `slow_approach_hops` hops short of the point (config.SteeringParams: the last heading
+    # corrections are made close in).
+    fast = v > 1.5 * dv
+    slack = P[S_SLOW_HOPS] * hop if fast else 0.0
+    b_now = brake_distance(v, dt, dv)
+    e_brake = abs(along - slack - b_now)
+    e_hold = abs(along - slack - dt * v - b_now)
+    e_acc = abs(along - slack - dt * v - brake_distance(min(v + dv, vmax), dt, dv))
+    if s.moving and e_brake <= e_hold and e_brake <= e_acc:
+        # A heading correction is one step not braking: the slow steps' slack pays for it
+        # as long as the stop would not pass the point.
+        if fast and abs(s.herr) > P[S_HEADING_TOL] and along - dt * v - b_now >= -0.5 * hop:
+            return HOLD
+        return DECELERATE
+    if e_acc < e_hold and e_acc < e_brake and v < vmax - 0.5:
+        return ACCELERATE
+    return HOLD
+
+
+@njit(cache=True, fastmath=FASTMATH, inline="always")
+def approach_checked(s, plan, T, P):
+    """The approach's action for `plan`, checked against the terrain over the motion it plans."""
+    dt = P[S_DT]
+    vmax = P[S_VMAX]
+    dv = P[S_ACCEL] * dt
+    dh_step = P[S_CLIMB] * dt
+    sample = P[S_SAMPLE]
+    alt_tol = P[S_ALT_TOL]
+    v = s.v
+    if plan == DECELERATE:
+        fly = brake_distance(v, dt, dv)
+    elif plan == ACCELERATE:
+        fly = dt * v + brake_distance(min(v + dv, vmax), dt, dv)
+    elif plan == HOLD:
+        fly = dt * v + brake_distance(v, dt, dv)
+    else:
+        fly = 0.0  # turning on the spot
+    worst, worst_wait, worst_flat, next_need = -np.inf, -np.inf, -np.inf, -np.inf
+    if fly > 0.0:
+        worst, worst_wait, worst_flat, next_need = envelope(s.n, s.e, s.h, s.yaw, s.step, fly + sample, sample,
+                                                            s.floor_clear, dh_step, T)
+    if plan == DECELERATE:
+        if worst_flat > 0.0:
+            # Braking steps do not climb and the braking path is not clear as is. Climbing first
+            # flies one more step at this speed before braking: take whichever leaves the smaller
+            # deficit (at low speed braking usually wins: its path is short).
+            climb_first = envelope(s.n, s.e, s.h + dh_step, s.yaw, s.step, dt * v + fly + sample, sample,
+                                   s.floor_clear, dh_step, T)[2]
+            if climb_first < worst_flat:
+                return CLIMB
+        return DECELERATE
+    if worst > 0.0:
+        return DECELERATE if s.moving else CLIMB
+    if worst_wait > 0.0:
+        return CLIMB
+    # Descend only when the planned path (flown without climbing, as braking does) stays clear.
+    descend_ok = (worst_flat + dh_step <= 0.0) and (s.agl - dh_step >= s.floor_clear)
+    if plan == TURN_LEFT or plan == TURN_RIGHT:
+        return plan
+    if abs(s.herr) > P[S_HEADING_TOL]:
+        return s.turn
+    if abs(s.alt_err) > alt_tol:
+        if s.alt_err < 0:
+            return CLIMB
+        if descend_ok:
+            return DESCEND
+    if plan == ACCELERATE:
+        return ACCELERATE
+    if not s.moving:
+        return DECELERATE
+    if s.alt_err < 0 or not descend_ok:
+        return CLIMB
+    return DESCEND
+
+
+@njit(cache=True, fastmath=FASTMATH, inline="always")
+def en_route_action(s, T, P):
+    """2. terrain safety along the current heading (at rest: as if about to move at one step's
+    speed), then 3-6 en route: speed, heading, altitude, hold."""
+    dt = P[S_DT]
+    vmax = P[S_VMAX]
+    dv = P[S_ACCEL] * dt
+    dh_step = P[S_CLIMB] * dt
+    sample = P[S_SAMPLE]
+    alt_tol = P[S_ALT_TOL]
+    v = s.v
+    worst, worst_wait, worst_flat, next_need = envelope(s.n, s.e, s.h, s.yaw, s.step, P[S_LOOKAHEAD], sample,
+                                                        s.floor_clear, dh_step, T)
+    if s.moving:
         if worst > 0.0:
             # The very next position needs more than one climb: climb anyway (best effort);
             # otherwise a far point needs more time: slow down.
-            if next_need > h:
+            if next_need > s.h:
                 return CLIMB
             return DECELERATE
         if worst_wait > 0.0:
             return CLIMB
     elif worst_wait > 0.0:
         return CLIMB  # at rest: climb on the spot until moving off is safe
-    descend_ok = (worst_wait + dh_step <= 0.0) and (agl - dh_step >= floor_clear)
+    descend_ok = (worst_wait + dh_step <= 0.0) and (s.agl - dh_step >= s.floor_clear)
 
-    # 3-6 en route
     v_des = P[S_CRUISE_SPEED]
     tol = P[S_SPEED_TOL]
     # A target inside the turning circle (radius v / turn rate) is circled forever at speed: slow down.
     # Close to it even at the lowest speed: stop and turn on the spot.
-    if abs(herr) > np.pi / 3.0 and d < 2.0 * v / P[S_TURN] + 2.0 * sample:
+    if abs(s.herr) > np.pi / 3.0 and s.d < 2.0 * v / P[S_TURN] + 2.0 * sample:
         v_des = min(v_des, dv)
-        if d < 2.0 * dv / P[S_TURN] + 2.0 * sample:
+        if s.d < 2.0 * dv / P[S_TURN] + 2.0 * sample:
             v_des = 0.0
-    if v > v_des + tol or (v_des == 0.0 and moving):
+    if v > v_des + tol or (v_des == 0.0 and s.moving):
         return DECELERATE
-    if abs(herr) > P[S_HEADING_TOL]:
+    if abs(s.herr) > P[S_HEADING_TOL]:
         # A turn swings the path over other ground: climb first if the new heading needs it.
-        new_yaw = yaw + (1.0 if herr > 0 else -1.0) * P[S_TURN] * dt
-        if envelope(n, e, h, new_yaw, step, P[S_LOOKAHEAD], sample, floor_clear, dh_step,
-                    z, zn0, ze0, zcell)[1] > 0.0:
+        new_yaw = s.yaw + (1.0 if s.herr > 0 else -1.0) * P[S_TURN] * dt
+        if envelope(s.n, s.e, s.h, new_yaw, s.step, P[S_LOOKAHEAD], sample, s.floor_clear, dh_step, T)[1] > 0.0:
             return CLIMB
-        return turn
-    if abs(alt_err) > alt_tol:
-        if alt_err < 0:
+        return s.turn
+    if abs(s.alt_err) > alt_tol:
+        if s.alt_err < 0:
             return CLIMB
         if descend_ok:
             return DESCEND
@@ -369,8 +441,8 @@ def steer_plan(n, e, h, yaw, v, tn, te, th, landing, can_land, capture,
         return ACCELERATE
     if v >= vmax - 0.5:
         return ACCELERATE  # clipped at v_max: a hold
-    if not moving:
+    if not s.moving:
         return DECELERATE  # clipped at 0: a hold
-    if alt_err < 0 or not descend_ok:
+    if s.alt_err < 0 or not descend_ok:
         return CLIMB
     return DESCEND
