@@ -36,7 +36,7 @@ import numpy as np
 from numba import njit
 
 from scenarios.helicopter import (ALT, CEILING, EAST, NAVIGATION_ACTIONS, NORTH, SPEED, YAW, HelicopterModel,
-                                  eq2_step, wrap_angle)
+                                  noisy_eq2_step, wrap_angle)
 from scenarios.jit import FASTMATH
 from planners.pomdp.belief import systematic_resample
 
@@ -122,10 +122,7 @@ def propagate_kernel(states, action, rates, sigma, rng, dt, v_max, fuel_burn):
     if action == LAND_ACTION:
         return
     for k in range(states.shape[0]):
-        alpha = rates[action, 0] + sigma[0] * rng.standard_normal()
-        dh = rates[action, 1] + sigma[1] * rng.standard_normal()
-        dth = rates[action, 2] + sigma[2] * rng.standard_normal()
-        eq2_step(states, states, k, alpha, dh, dth, dt, v_max, fuel_burn)
+        noisy_eq2_step(states, states, k, action, rates, sigma, rng, dt, v_max, fuel_burn)
 
 
 @njit(cache=True, nogil=True, fastmath=FASTMATH)
@@ -137,10 +134,7 @@ def propagate_deviating_kernel(states, action, others, deviation_prob, rates, si
             a = others[rng.integers(0, others.shape[0])]
         if a == LAND_ACTION:
             continue
-        alpha = rates[a, 0] + sigma[0] * rng.standard_normal()
-        dh = rates[a, 1] + sigma[1] * rng.standard_normal()
-        dth = rates[a, 2] + sigma[2] * rng.standard_normal()
-        eq2_step(states, states, k, alpha, dh, dth, dt, v_max, fuel_burn)
+        noisy_eq2_step(states, states, k, a, rates, sigma, rng, dt, v_max, fuel_burn)
 
 
 @njit(cache=True, nogil=True)

@@ -144,14 +144,21 @@ def eq2_step(src, dst, k, alpha, dh, dth, dt, v_max, fuel_burn):
     dst[k, 6] = src[k, 6]
 
 
+@njit(cache=True, fastmath=FASTMATH, inline="always")
+def noisy_eq2_step(src, dst, k, a, rates, sigma, rng, dt, v_max, fuel_burn):
+    """Eq. 2 for row k under action a with the control noise: one normal draw each for the
+    acceleration, climb and turn rates, in that order. The one noise routine of the SITL, the belief
+    and the rollouts, so that a seed means the same draws everywhere."""
+    alpha = rates[a, 0] + sigma[0] * rng.standard_normal()
+    dh = rates[a, 1] + sigma[1] * rng.standard_normal()
+    dth = rates[a, 2] + sigma[2] * rng.standard_normal()
+    eq2_step(src, dst, k, alpha, dh, dth, dt, v_max, fuel_burn)
+
+
 @njit(cache=True, fastmath=FASTMATH)
 def _noisy_step_kernel(states, actions, rates, rng, sigma, dt, v_max, fuel_burn, out):
     for k in range(states.shape[0]):
-        a = actions[k]
-        alpha = rates[a, 0] + sigma[0] * rng.standard_normal()
-        dh = rates[a, 1] + sigma[1] * rng.standard_normal()
-        dth = rates[a, 2] + sigma[2] * rng.standard_normal()
-        eq2_step(states, out, k, alpha, dh, dth, dt, v_max, fuel_burn)
+        noisy_eq2_step(states, out, k, actions[k], rates, sigma, rng, dt, v_max, fuel_burn)
 
 
 @njit(cache=True, fastmath=FASTMATH)

@@ -34,11 +34,13 @@ def test_the_cache_key_follows_every_source_a_kernel_depends_on(tree):
     base = jit.cache_key(tree)
     assert base == jit.cache_key(tree)                                  # deterministic
     sources = {p.relative_to(tree).as_posix() for p in jit.kernel_sources(tree)}
-    # The kernel modules, what they inline (eq2_step), the constants they bake in (config.py, jit.py).
-    assert {"scenarios/helicopter.py", "planners/belief.py", "planners/heli/steering.py", "planners/heli/config.py",
+    # The kernel modules, what they inline (noisy_eq2_step, the grid kernels), the constants they bake
+    # in (jit.py's flags). The steering and model parameters are record arguments (config.STEERING_DTYPE,
+    # kernels.STEP_PARAMS_DTYPE): their layout is part of numba's signature, not of the key.
+    assert {"scenarios/helicopter.py", "planners/belief.py", "planners/heli/steering.py", "planners/abt/grid_kernels.py",
             "planners/heli/kernels.py", "planners/heli/descent.py", "scenarios/jit.py"} <= sources
     keys = {}
-    for rel in ("scenarios/helicopter.py", "planners/heli/config.py", "planners/heli/steering.py",
+    for rel in ("scenarios/helicopter.py", "planners/abt/grid_kernels.py", "planners/heli/steering.py",
                 "scenarios/jit.py"):
         path = tree / rel
         old = path.read_text()
@@ -133,20 +135,20 @@ def test_kernels_computing_with_infinities_match_plain_numpy(world1):
     guide = StraightLineGuide.plan(world1, s0, [0], room=1)
     problem = HeliPOMDP(world1, guide.table(guide.mission_action(s0[None, :])), rollout_seed=0)
     Q, G = problem._Q.copy(), problem._G
-    Q[K.Q_FINAL_TOP] = np.inf
+    Q["final_top"] = np.inf
     sites, targets, _, ctg = G
     yaws = np.linspace(-3.1, 3.1, 50)
-    turn = Q[K.Q_TURN_STEP]
+    turn = Q["turn_step"]
     assert turn == pytest.approx(np.radians(world1.model.vehicle.turn_rate_deg) * world1.model.vehicle.dt_s)
     for (n, e, h), yaw in zip(pts[:50], yaws):
         i = int(np.argmin(np.hypot(sites[:, 0] - n, sites[:, 1] - e)))
-        steps = ctg[i] + max(np.hypot(sites[i, 0] - n, sites[i, 1] - e) / (Q[K.Q_CRUISE] * Q[K.Q_DT]),
-                             max(sites[i, 2] - h, 0.0) / (Q[K.Q_CLIMB] * Q[K.Q_DT]))
+        steps = ctg[i] + max(np.hypot(sites[i, 0] - n, sites[i, 1] - e) / (Q["cruise"] * Q["dt"]),
+                             max(sites[i, 2] - h, 0.0) / (Q["climb"] * Q["dt"]))
         bearing = np.arctan2(targets[i, 1] - e, targets[i, 0] - n)
         err = abs((bearing - yaw + np.pi) % (2 * np.pi) - np.pi)
         steps += max(err - turn, 0.0) / turn
-        g = Q[K.Q_GAMMA] ** steps
-        ref = Q[K.Q_STEP] * (1.0 - g) / (1.0 - Q[K.Q_GAMMA]) + g * Q[K.Q_FINAL_REWARD]
+        g = Q["gamma"] ** steps
+        ref = Q["step"] * (1.0 - g) / (1.0 - Q["gamma"]) + g * Q["final_reward"]
         assert K.value_to_go(n, e, h, yaw, Q, G) == pytest.approx(ref, rel=1e-9)
 
 

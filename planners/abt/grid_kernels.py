@@ -15,8 +15,16 @@ Structures (all flat arrays owned by `GridObservationIndex`, node-indexed ones s
 """
 from __future__ import annotations
 
+from collections import namedtuple
+
 import numpy as np
 from numba import njit
+
+# The node-indexed tree arrays a new child is written into (BeliefTree's obs_rep, parent,
+# parent_action and depth).
+TreeNodes = namedtuple("TreeNodes", "obs_rep parent action depth")
+# The index's arrays (sibling lists, then the hash grid), owned by GridObservationIndex.
+GridArrays = namedtuple("GridArrays", "kid_head kid_count kid_next cell_next h_parent h_action h_cell h_head")
 
 _FNV_OFFSET = np.int64(-3750763034362895579)  # 14695981039346656037 as a signed 64-bit integer
 _FNV_PRIME = np.int64(1099511628211)
@@ -93,17 +101,17 @@ def _cell_of(zi, inv_threshold, cell, frac):
 
 
 @njit(cache=True)
-def grid_find_or_add(parents, actions, z, threshold, offsets, linear_max, add,
-                     obs_rep, tree_parent, tree_action, tree_depth, size,
-                     kid_head, kid_count, kid_next, cell_next, h_parent, h_action, h_cell, h_head):
+def grid_find_or_add(parents, actions, z, threshold, offsets, linear_max, add, nodes, size, grid):
     """Child of (parents[i], actions[i]) for each normalised observation z[i]; -1 when none is within
-    `threshold` and `add` is False, else a new child (written into the tree arrays at `size`...).
+    `threshold` and `add` is False, else a new child (written into the TreeNodes `nodes` at `size`...).
 
     Rule (as sequential inserts would give): with at most `linear_max` children, the nearest of
     them; otherwise the nearest in the own cell, and only if that is farther than the threshold the
     nearest in the neighbouring cells whose box lies within the threshold. The caller guarantees
     room for len(parents) new nodes and hash slots. Returns (children, new size, slots used).
     """
+    obs_rep, tree_parent, tree_action, tree_depth = nodes
+    kid_head, kid_count, kid_next, cell_next, h_parent, h_action, h_cell, h_head = grid
     m, k = z.shape
     out = np.empty(m, dtype=np.int64)
     cell = np.empty(k, dtype=np.int64)
@@ -163,9 +171,10 @@ def grid_find_or_add(parents, actions, z, threshold, offsets, linear_max, add,
 
 
 @njit(cache=True)
-def grid_rebuild(size, threshold, obs_rep, tree_parent, tree_action,
-                 kid_head, kid_count, kid_next, cell_next, h_parent, h_action, h_cell, h_head):
+def grid_rebuild(size, threshold, nodes, grid):
     """Index every node of a (compacted) tree in id order; returns the slots used."""
+    obs_rep, tree_parent, tree_action, _ = nodes
+    kid_head, kid_count, kid_next, cell_next, h_parent, h_action, h_cell, h_head = grid
     k = obs_rep.shape[1]
     cell = np.empty(k, dtype=np.int64)
     frac = np.empty(k)

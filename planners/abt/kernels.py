@@ -15,101 +15,86 @@ def ucb_select(nodes, q_sum, q_count, pending, exploration, tiebreak):
     each other's choice as an extra visit (`pending`), so a batch spreads like sequential
     episodes would; `pending` is restored to zero before returning.
     """
-    m = nodes.shape[0]
-    num_actions = q_sum.shape[1]
-    actions = np.empty(m, dtype=np.int64)
-    expanded = np.zeros(m, dtype=np.bool_)
-    for i in range(m):
-        n = nodes[i]
-        least = 1 << 62
-        n_least = 0
-        for a in range(num_actions):
-            if q_count[n, a] == 0:
-                p = pending[n, a]
-                if p < least:
-                    least = p
-                    n_least = 1
-                elif p == least:
-                    n_least += 1
-        if n_least > 0:
-            pick = int(tiebreak[i] * n_least)
-            chosen = 0
-            for a in range(num_actions):
-                if q_count[n, a] == 0 and pending[n, a] == least:
-                    if pick == 0:
-                        chosen = a
-                        break
-                    pick -= 1
-            expanded[i] = True
-        else:
-            total = 0
-            for a in range(num_actions):
-                total += q_count[n, a] + pending[n, a]
-            log_total = np.log(total)
-            best = -np.inf
-            chosen = 0
-            for a in range(num_actions):
-                c = q_count[n, a]
-                value = q_sum[n, a] / c + exploration * np.sqrt(log_total / (c + pending[n, a]))
-                if value > best:
-                    best = value
-                    chosen = a
-        actions[i] = chosen
-        pending[n, chosen] += 1
-    for i in range(m):
-        pending[nodes[i], actions[i]] = 0
-    return actions, expanded
+    return _select(nodes, q_sum, q_count, pending, np.zeros((0, 0), np.bool_), exploration, tiebreak)
 
 
 @njit(cache=True)
 def ucb_select_legal(nodes, q_sum, q_count, pending, legal, exploration, tiebreak):
     """`ucb_select` over the legal actions of each node only (legal[node, a]); a node without a
-    legal action takes action 0. Kept apart so that callers without legality keep the plain kernel."""
+    legal action takes action 0."""
+    return _select(nodes, q_sum, q_count, pending, legal, exploration, tiebreak)
+
+
+@njit(cache=True, inline="always")
+def _allowed(legal, n, a):
+    """Every action when `legal` is empty (no legality), else legal[n, a]."""
+    return legal.shape[0] == 0 or legal[n, a]
+
+
+@njit(cache=True)
+def _select(nodes, q_sum, q_count, pending, legal, exploration, tiebreak):
     m = nodes.shape[0]
-    num_actions = q_sum.shape[1]
     actions = np.empty(m, dtype=np.int64)
     expanded = np.zeros(m, dtype=np.bool_)
     for i in range(m):
         n = nodes[i]
-        least = 1 << 62
-        n_least = 0
-        for a in range(num_actions):
-            if legal[n, a] and q_count[n, a] == 0:
-                p = pending[n, a]
-                if p < least:
-                    least = p
-                    n_least = 1
-                elif p == least:
-                    n_least += 1
-        chosen = 0
-        if n_least > 0:
-            pick = int(tiebreak[i] * n_least)
-            for a in range(num_actions):
-                if legal[n, a] and q_count[n, a] == 0 and pending[n, a] == least:
-                    if pick == 0:
-                        chosen = a
-                        break
-                    pick -= 1
+        chosen, untried = _untried_pick(n, q_count, pending, legal, tiebreak[i])
+        if untried:
             expanded[i] = True
         else:
-            total = 0
-            for a in range(num_actions):
-                if legal[n, a]:
-                    total += q_count[n, a] + pending[n, a]
-            log_total = np.log(max(total, 1))
-            best = -np.inf
-            for a in range(num_actions):
-                if legal[n, a]:
-                    c = q_count[n, a]
-                    value = q_sum[n, a] / c + exploration * np.sqrt(log_total / (c + pending[n, a]))
-                    if value > best:
-                        best = value
-                        chosen = a
+            chosen = _ucb_best(n, q_sum, q_count, pending, legal, exploration)
         actions[i] = chosen
         pending[n, chosen] += 1
     for i in range(m):
         pending[nodes[i], actions[i]] = 0
     return actions, expanded
+
+
+@njit(cache=True, inline="always")
+def _untried_pick(n, q_count, pending, legal, tiebreak):
+    """(action, True): the `tiebreak`-th of the node's untried allowed actions with the fewest
+    pending episodes; (0, False) when every allowed action has been tried."""
+    num_actions = q_count.shape[1]
+    least = 1 << 62
+    n_least = 0
+    for a in range(num_actions):
+        if _allowed(legal, n, a) and q_count[n, a] == 0:
+            p = pending[n, a]
+            if p < least:
+                least = p
+                n_least = 1
+            elif p == least:
+                n_least += 1
+    if n_least == 0:
+        return 0, False
+    pick = int(tiebreak * n_least)
+    for a in range(num_actions):
+        if _allowed(legal, n, a) and q_count[n, a] == 0 and pending[n, a] == least:
+            if pick == 0:
+                return a, True
+            pick -= 1
+    return 0, True
+
+
+@njit(cache=True, inline="always")
+def _ucb_best(n, q_sum, q_count, pending, legal, exploration):
+    """UCB1 over the node's allowed actions, in-flight episodes counted as visits (0 when none)."""
+    num_actions = q_count.shape[1]
+    total = 0
+    for a in range(num_actions):
+        if _allowed(legal, n, a):
+            total += q_count[n, a] + pending[n, a]
+    log_total = np.log(max(total, 1))
+    best = -np.inf
+    chosen = 0
+    for a in range(num_actions):
+        if _allowed(legal, n, a):
+            c = q_count[n, a]
+            value = q_sum[n, a] / c + exploration * np.sqrt(log_total / (c + pending[n, a]))
+            if value > best:
+                best = value
+                chosen = a
+    return chosen
 
 
 @njit(cache=True)

@@ -13,7 +13,7 @@ import itertools
 
 import numpy as np
 
-from planners.abt.grid_kernels import grid_find_or_add, grid_rebuild
+from planners.abt.grid_kernels import GridArrays, TreeNodes, grid_find_or_add, grid_rebuild
 from planners.abt.tree import BeliefTree
 
 
@@ -118,19 +118,17 @@ class GridObservationIndex:
     def _reindex(self, tree: BeliefTree, table_capacity: int) -> None:
         self._alloc_table(table_capacity, self.scale.shape[0])
         self._alloc_nodes(tree.capacity, tree.num_actions)
-        self._slots_used = grid_rebuild(tree.size, self.threshold, tree.obs_rep, tree.parent, tree.parent_action,
-                                        self.kid_head, self.kid_count, self.kid_next, self.cell_next,
-                                        self.h_parent, self.h_action, self.h_cell, self.h_head)
+        self._slots_used = grid_rebuild(tree.size, self.threshold, tree_nodes(tree), self.kernel_arrays())
 
     # ----- queries ---------------------------------------------------------------------------
     def note_slots_used(self, slots: int) -> None:
         """Compiled code that inserted through `grid_find_or_add` reports the slots it used."""
         self._slots_used += int(slots)
 
-    def kernel_arrays(self) -> tuple:
-        """The index's arrays in `grid_find_or_add`'s order (after `reserve`)."""
-        return (self.kid_head, self.kid_count, self.kid_next, self.cell_next,
-                self.h_parent, self.h_action, self.h_cell, self.h_head)
+    def kernel_arrays(self) -> GridArrays:
+        """The index's arrays as `grid_find_or_add` takes them (valid until the next `reserve`)."""
+        return GridArrays(self.kid_head, self.kid_count, self.kid_next, self.cell_next,
+                          self.h_parent, self.h_action, self.h_cell, self.h_head)
 
     def normalise(self, observations: np.ndarray) -> np.ndarray:
         return observations / self.scale
@@ -145,8 +143,7 @@ class GridObservationIndex:
         children, size, slots = grid_find_or_add(
             np.ascontiguousarray(parents, dtype=np.int64), np.ascontiguousarray(actions, dtype=np.int64),
             np.ascontiguousarray(z, dtype=np.float64), self.threshold, self.offsets, LINEAR_LOOKUP_MAX, add,
-            tree.obs_rep, tree.parent, tree.parent_action, tree.depth, tree.size,
-            *self.kernel_arrays())
+            tree_nodes(tree), tree.size, self.kernel_arrays())
         tree.size = int(size)
         self._slots_used += int(slots)
         return children
@@ -174,3 +171,8 @@ class GridObservationIndex:
         while capacity < 2 * tree.size:
             capacity *= 2
         self._reindex(tree, capacity)
+
+
+def tree_nodes(tree: BeliefTree) -> TreeNodes:
+    """The tree's node-indexed arrays as the grid kernels take them (valid until the next reserve)."""
+    return TreeNodes(tree.obs_rep, tree.parent, tree.parent_action, tree.depth)

@@ -75,11 +75,12 @@ class HeliPOMDPConfig:
         return asdict(self)
 
 
-# Indices into the packed float array of `SteeringParams.packed` (numba kernels read it).
-(S_DT, S_VMAX, S_ACCEL, S_CLIMB, S_TURN, S_RADIUS, S_CRUISE_CLEAR, S_FINAL_CLEAR, S_FINAL_RADIUS,
- S_LOOKAHEAD, S_SAMPLE, S_HEADING_TOL, S_ALT_TOL, S_SPEED_TOL, S_LAND_AGL, S_LAND_SPEED, S_SAFETY_CLEAR,
- S_STOP_TURN, S_CRUISE_SPEED, S_FINAL_FLOOR, S_FINAL_FLOOR_RADIUS, S_CREEP, S_SLOW_HOPS, S_ZONE_KEEP,
- S_COUNT) = range(25)
+# The steering parameters as the numba kernels read them (steering.py: P.dt, P.vmax, ...): one
+# float64 record, built by `SteeringParams.packed`.
+STEERING_DTYPE = np.dtype([(name, np.float64) for name in (
+    "dt", "vmax", "accel", "climb", "turn", "radius", "cruise_clear", "final_clear", "final_radius",
+    "lookahead", "sample", "heading_tol", "alt_tol", "speed_tol", "land_agl", "land_speed", "safety_clear",
+    "stop_turn", "cruise_speed", "final_floor", "final_floor_radius", "creep", "slow_hops", "zone_keep")])
 
 
 @dataclass(frozen=True)
@@ -125,30 +126,30 @@ class SteeringParams:
     # rather than creep on the noise toward one within two creep steps.
     zone_keep_m: float = 50.0
 
-    def packed(self, vehicle: VehicleParams) -> np.ndarray:
-        p = np.zeros(S_COUNT)
-        p[S_DT] = vehicle.dt_s
-        p[S_VMAX] = vehicle.v_max
-        p[S_ACCEL] = vehicle.accel
-        p[S_CLIMB] = vehicle.climb_rate
-        p[S_TURN] = np.radians(vehicle.turn_rate_deg)
-        p[S_RADIUS] = vehicle.radius_m
-        p[S_CRUISE_CLEAR] = self.cruise_clearance_m
-        p[S_FINAL_CLEAR] = self.final_clearance_m
-        p[S_FINAL_RADIUS] = self.final_radius_m
-        p[S_LOOKAHEAD] = self.lookahead_m
-        p[S_SAMPLE] = self.sample_m
-        p[S_HEADING_TOL] = np.radians(self.heading_tol_deg)
-        p[S_ALT_TOL] = self.alt_tol_m
-        p[S_SPEED_TOL] = self.speed_tol_mps
-        p[S_LAND_AGL] = self.land_agl_m
-        p[S_LAND_SPEED] = self.land_speed_mps
-        p[S_SAFETY_CLEAR] = self.safety_clearance_m
-        p[S_STOP_TURN] = np.radians(self.stop_turn_deg)
-        p[S_CRUISE_SPEED] = min(self.cruise_speed_mps, vehicle.v_max)
-        p[S_FINAL_FLOOR] = self.final_floor_m
-        p[S_FINAL_FLOOR_RADIUS] = self.final_floor_radius_m
-        p[S_CREEP] = self.creep_speed_mps
-        p[S_SLOW_HOPS] = self.slow_approach_hops
-        p[S_ZONE_KEEP] = self.zone_keep_m
+    def packed(self, vehicle: VehicleParams) -> np.void:
+        p = np.zeros(1, STEERING_DTYPE)[0]
+        p["dt"] = vehicle.dt_s
+        p["vmax"] = vehicle.v_max
+        p["accel"] = vehicle.accel
+        p["climb"] = vehicle.climb_rate
+        p["turn"] = np.radians(vehicle.turn_rate_deg)
+        p["radius"] = vehicle.radius_m
+        p["cruise_clear"] = self.cruise_clearance_m
+        p["final_clear"] = self.final_clearance_m
+        p["final_radius"] = self.final_radius_m
+        p["lookahead"] = self.lookahead_m
+        p["sample"] = self.sample_m
+        p["heading_tol"] = np.radians(self.heading_tol_deg)
+        p["alt_tol"] = self.alt_tol_m
+        p["speed_tol"] = self.speed_tol_mps
+        p["land_agl"] = self.land_agl_m
+        p["land_speed"] = self.land_speed_mps
+        p["safety_clear"] = self.safety_clearance_m
+        p["stop_turn"] = np.radians(self.stop_turn_deg)
+        p["cruise_speed"] = min(self.cruise_speed_mps, vehicle.v_max)
+        p["final_floor"] = self.final_floor_m
+        p["final_floor_radius"] = self.final_floor_radius_m
+        p["creep"] = self.creep_speed_mps
+        p["slow_hops"] = self.slow_approach_hops
+        p["zone_keep"] = self.zone_keep_m
         return p

@@ -9,6 +9,8 @@ same generator, same tree).
 """
 from __future__ import annotations
 
+from collections import namedtuple
+
 import numpy as np
 from numba import njit
 
@@ -16,18 +18,31 @@ from planners.abt.grid_kernels import grid_find_or_add
 from planners.abt.kernels import record_step, ucb_select
 from planners.heli.kernels import step_kernel
 
+# The tree's action statistics ABT's UCB reads and its in-flight visit counts.
+ActionStats = namedtuple("ActionStats", "q_sum q_count pending")
+# How observations are grouped into children: the scale that normalises them, the grouping radius,
+# the grid's neighbour offsets, the sibling count below which a list is searched linearly, the grid's
+# arrays (grid_kernels.GridArrays).
+Grouping = namedtuple("Grouping", "scale threshold offsets linear_max grid")
+# The helicopter model as step_kernel takes it (problem.py builds Q, W, L, G).
+StepModel = namedtuple("StepModel", "action_ids rates ctrl_sigma obs_sigma Q W L G")
+# One batch's episodes as ABT's `_descend` records them, filled in here.
+Scratch = namedtuple("Scratch", "st nd ac rw te lengths leaf")
+
 
 @njit(cache=True, nogil=True)
-def descend_kernel(states0, root, first_action, depth_cap, exploration, q_sum, q_count, pending,
-                   obs_scale, threshold, offsets, linear_max, obs_rep, tree_parent, tree_action, tree_depth,
-                   size, kid_head, kid_count, kid_next, cell_next, h_parent, h_action, h_cell, h_head,
-                   action_ids, rates, ctrl_sigma, obs_sigma, rng, Q, W, L, G,
-                   st, nd, ac, rw, te, lengths, leaf):
-    """Returns (new tree size, hash slots used, model steps). Scratch rows as in `_descend`."""
+def descend_kernel(states0, root, first_action, depth_cap, exploration, stats, nodes, size, grouping, model, rng,
+                   scratch):
+    """Returns (new tree size, hash slots used, model steps). `nodes` are the tree's node arrays
+    (grid_kernels.TreeNodes), `size` its node count."""
+    q_sum, q_count, pending = stats
+    action_ids, rates, ctrl_sigma, obs_sigma, Q, W, L, G = model
+    st, nd, ac, rw, te, lengths, leaf = scratch
+    obs_scale = grouping.scale
     m, d = states0.shape
     k = obs_scale.shape[0]
     active = np.arange(m)
-    nodes = np.full(m, root, dtype=np.int64)
+    at = np.full(m, root, dtype=np.int64)       # each episode's node
     states = states0.copy()
     slots = 0
     steps = 0
@@ -49,7 +64,7 @@ def descend_kernel(states0, root, first_action, depth_cap, exploration, q_sum, q
             tiebreak = np.empty(n)
             for i in range(n):
                 tiebreak[i] = rng.random()
-            actions, expanded = ucb_select(nodes, q_sum, q_count, pending, exploration, tiebreak)
+            actions, expanded = ucb_select(at, q_sum, q_count, pending, exploration, tiebreak)
         nxt = np.empty((n, d))
         obs = np.empty((n, k))
         rew = np.empty(n)
@@ -60,10 +75,8 @@ def descend_kernel(states0, root, first_action, depth_cap, exploration, q_sum, q
         for i in range(n):
             for j in range(k):
                 obs[i, j] /= obs_scale[j]
-        children, size, used = grid_find_or_add(nodes, actions, obs, threshold, offsets, linear_max, True,
-                                                obs_rep, tree_parent, tree_action, tree_depth, size,
-                                                kid_head, kid_count, kid_next, cell_next,
-                                                h_parent, h_action, h_cell, h_head)
+        children, size, used = grid_find_or_add(at, actions, obs, grouping.threshold, grouping.offsets,
+                                                grouping.linear_max, True, nodes, size, grouping.grid)
         slots += used
         steps += n
         stop = record_step(t, active, actions, rew, nxt, children, term, expanded, st, nd, ac, rw, te,
@@ -78,5 +91,5 @@ def descend_kernel(states0, root, first_action, depth_cap, exploration, q_sum, q
         if kept == 0:
             break
         keep = np.flatnonzero(~stop)
-        active, states, nodes = active[keep], nxt[keep], children[keep]
+        active, states, at = active[keep], nxt[keep], children[keep]
     return size, slots, steps

@@ -1,13 +1,13 @@
 """Compiled hot loops of the helicopter POMDPs: one model step of a batch, and whole rollouts.
 
-Both reuse the foundation's kernels (eq. 2 `eq2_step`, the collision distance kernels behind
-`CollisionWorld.check_batch`, the landing-zone locator) so there is one model. Arguments are grouped
+Both reuse the foundation's kernels (eq. 2 with its control noise, `noisy_eq2_step`; the collision
+distance kernels behind `CollisionWorld.check_batch`; the landing-zone locator) so there is one model. Arguments are grouped
 into tuples built by `problem.py`:
 
   W (world)   terrain raster, packed obstacles + grid, packed active no-fly zones
   L (locator) the target landing zone's point-in-zone grid (empty arrays: no landing target)
   G (guide)   GuideTable arrays: sites, targets, landing, ctg_steps
-  Q           float parameters (Q_* indices below), P steering parameters (config.S_*)
+  Q           float parameters (STEP_PARAMS_DTYPE below), P steering parameters (config.STEERING_DTYPE)
 
 All kernels are `nogil`: a thread running them lets the other Python threads go on (online.py).
 """
@@ -19,15 +19,18 @@ from numba import njit
 from planners.heli.guide import discounted_value, nearest_site, steps_to_go_one
 from planners.heli.steering import LAND, ground_at, over_zone, steer_one, zone_shield
 from scenarios.collision import terrain_clearance_kernel
-from scenarios.helicopter import eq2_step
+from scenarios.helicopter import noisy_eq2_step
 from scenarios.jit import FASTMATH
 from scenarios.no_fly import zone_clearance
 from scenarios.obstacles import obstacle_clearance
 
-(Q_GAMMA, Q_STEP, Q_CEILING, Q_COLLISION, Q_GOAL, Q_LAND_OK, Q_LAND_FAIL, Q_FUEL_OUT,
- Q_GOAL_N, Q_GOAL_E, Q_GOAL_H, Q_GOAL_R, Q_GOAL_ON, Q_LAND_AGL, Q_LAND_SPEED,
- Q_MAP_N, Q_MAP_E, Q_MAP_HALF, Q_FINAL_REWARD, Q_CAPTURE, Q_CAN_LAND, Q_METRIC_3D, Q_RADIUS,
- Q_CRUISE, Q_CLIMB, Q_DT, Q_VMAX, Q_FUEL_BURN, Q_TAIL, Q_FINAL_TOP, Q_TURN_STEP, Q_PILOT_DEV, Q_COUNT) = range(33)
+# The model's float parameters as the kernels read them (Q.gamma, Q.step, ...): one float64 record,
+# built by problem.py (`HeliPOMDP._make_q`).
+STEP_PARAMS_DTYPE = np.dtype([(name, np.float64) for name in (
+    "gamma", "step", "ceiling", "collision", "goal", "land_ok", "land_fail", "fuel_out", "goal_n",
+    "goal_e", "goal_h", "goal_r", "goal_on", "land_agl", "land_speed", "map_n", "map_e", "map_half",
+    "final_reward", "capture", "can_land", "metric_3d", "radius", "cruise", "climb", "dt", "vmax",
+    "fuel_burn", "tail", "final_top", "turn_step", "pilot_dev")])
 NUM_MANOEUVRES = 6  # Action values 0-5: the navigation actions a pilot may fly instead of the advised one
 
 # Why an episode ended (diagnostics, tests, the closed loop's failure reasons).
@@ -74,9 +77,9 @@ def zones_of(W):
 @njit(cache=True, fastmath=FASTMATH, inline="always")
 def value_to_go(n, e, h, yaw, Q, G):
     sites, targets, landing, ctg = G
-    steps = steps_to_go_one(sites, targets, ctg, Q[Q_METRIC_3D] > 0.5, Q[Q_FINAL_TOP], n, e, h, yaw, True,
-                            Q[Q_CRUISE], Q[Q_CLIMB], Q[Q_DT], Q[Q_TURN_STEP])
-    return discounted_value(steps, Q[Q_GAMMA], Q[Q_STEP], Q[Q_FINAL_REWARD])
+    steps = steps_to_go_one(sites, targets, ctg, Q.metric_3d > 0.5, Q.final_top, n, e, h, yaw, True,
+                            Q.cruise, Q.climb, Q.dt, Q.turn_step)
+    return discounted_value(steps, Q.gamma, Q.step, Q.final_reward)
 
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")
@@ -85,26 +88,26 @@ def transition_reward(src, k, dst, j, action, hit, Q, W, L, G):
     if action == LAND:
         n, e = src[k, 0], src[k, 1]
         agl = src[k, 2] - ground_at(terrain_of(W), n, e)
-        ok = src[k, 4] < Q[Q_LAND_SPEED] and agl <= Q[Q_LAND_AGL] and over_zone(L, n, e)
+        ok = src[k, 4] < Q.land_speed and agl <= Q.land_agl and over_zone(L, n, e)
         if ok:
-            return Q[Q_LAND_OK], True, OUT_LANDED
-        return Q[Q_LAND_FAIL], True, OUT_LAND_FAILED
-    r = Q[Q_STEP]
+            return Q.land_ok, True, OUT_LANDED
+        return Q.land_fail, True, OUT_LAND_FAILED
+    r = Q.step
     if dst[j, 2] > dst[j, 6]:
-        r += Q[Q_CEILING]
+        r += Q.ceiling
     if hit != 0:
-        return r + Q[Q_COLLISION], True, OUT_COLLISION
+        return r + Q.collision, True, OUT_COLLISION
     if dst[j, 5] <= 0.0:
-        return r + Q[Q_FUEL_OUT], True, OUT_FUEL
-    if Q[Q_GOAL_ON] > 0.5:
-        gn = dst[j, 0] - Q[Q_GOAL_N]
-        ge = dst[j, 1] - Q[Q_GOAL_E]
-        gh = dst[j, 2] - Q[Q_GOAL_H]
-        if gn * gn + ge * ge + gh * gh <= Q[Q_GOAL_R] * Q[Q_GOAL_R]:
-            return r + Q[Q_GOAL], True, OUT_GOAL
-    half = Q[Q_MAP_HALF]
-    if abs(dst[j, 0] - Q[Q_MAP_N]) > half or abs(dst[j, 1] - Q[Q_MAP_E]) > half:
-        return r + Q[Q_GAMMA] * value_to_go(dst[j, 0], dst[j, 1], dst[j, 2], dst[j, 3], Q, G), True, OUT_MAP_EXIT
+        return r + Q.fuel_out, True, OUT_FUEL
+    if Q.goal_on > 0.5:
+        gn = dst[j, 0] - Q.goal_n
+        ge = dst[j, 1] - Q.goal_e
+        gh = dst[j, 2] - Q.goal_h
+        if gn * gn + ge * ge + gh * gh <= Q.goal_r * Q.goal_r:
+            return r + Q.goal, True, OUT_GOAL
+    half = Q.map_half
+    if abs(dst[j, 0] - Q.map_n) > half or abs(dst[j, 1] - Q.map_e) > half:
+        return r + Q.gamma * value_to_go(dst[j, 0], dst[j, 1], dst[j, 2], dst[j, 3], Q, G), True, OUT_MAP_EXIT
     return r, False, OUT_NONE
 
 
@@ -129,20 +132,17 @@ def step_kernel(states, actions, action_ids, rates, ctrl_sigma, obs_sigma, rng, 
     """One noisy eq. 2 step of every row (ABT action indices mapped to Action values by action_ids),
     then eq. 3 observations, collision codes, rewards and terminal flags."""
     m = states.shape[0]
-    dt, vmax, burn = Q[Q_DT], Q[Q_VMAX], Q[Q_FUEL_BURN]
+    dt, vmax, burn = Q.dt, Q.vmax, Q.fuel_burn
     flown = np.empty(m, np.int64)  # the reward is the flown action's (a land the pilot did not fly lands nothing)
     for k in range(m):
-        a = flown_action(action_ids[actions[k]], Q[Q_PILOT_DEV], rng)
+        a = flown_action(action_ids[actions[k]], Q.pilot_dev, rng)
         flown[k] = a
         if a == LAND:  # a vertical touch-down where the aircraft is: the state is held
             for c in range(states.shape[1]):
                 out_states[k, c] = states[k, c]
         else:
-            alpha = rates[a, 0] + ctrl_sigma[0] * rng.standard_normal()
-            dh = rates[a, 1] + ctrl_sigma[1] * rng.standard_normal()
-            dth = rates[a, 2] + ctrl_sigma[2] * rng.standard_normal()
-            eq2_step(states, out_states, k, alpha, dh, dth, dt, vmax, burn)
-    hits = hit_codes(out_states, W, Q[Q_RADIUS])
+            noisy_eq2_step(states, out_states, k, a, rates, ctrl_sigma, rng, dt, vmax, burn)
+    hits = hit_codes(out_states, W, Q.radius)
     two_pi = 2.0 * np.pi
     for k in range(m):
         r, term, outcome = transition_reward(states, k, out_states, k, flown[k], hits[k], Q, W, L, G)
@@ -160,9 +160,9 @@ def step_kernel(states, actions, action_ids, rates, ctrl_sigma, obs_sigma, rng, 
 def policy_one(states, k, Q, W, L, G, P):
     """The rollout policy at row k: the region's target, then the steering controller (Action value)."""
     sites, targets, landing, ctg = G
-    i, _ = nearest_site(sites, Q[Q_METRIC_3D] > 0.5, states[k, 0], states[k, 1], states[k, 2])
+    i, _ = nearest_site(sites, Q.metric_3d > 0.5, states[k, 0], states[k, 1], states[k, 2])
     return steer_one(states[k, 0], states[k, 1], states[k, 2], states[k, 3], states[k, 4],
-                     targets[i, 0], targets[i, 1], targets[i, 2], landing[i], Q[Q_CAN_LAND] > 0.5, Q[Q_CAPTURE],
+                     targets[i, 0], targets[i, 1], targets[i, 2], landing[i], Q.can_land > 0.5, Q.capture,
                      terrain_of(W), L, zones_of(W), P)
 
 
@@ -175,7 +175,7 @@ def policy_kernel(states, Q, W, L, G, P, out):
 @njit(cache=True, nogil=True, fastmath=FASTMATH)
 def rollout_kernel(states, depth, rates, ctrl_sigma, rng, Q, W, L, G, P, out_values, out_outcome):
     """Discounted return of the rollout policy from every row for at most `depth` steps, plus the
-    value-to-go of the last state when the depth runs out (navigation; Q_TAIL = 0: nothing). Depth-major so that each depth's collision
+    value-to-go of the last state when the depth runs out (navigation; Q.tail = 0: nothing). Depth-major so that each depth's collision
     check is one batched call. Returns the number of model steps simulated."""
     m = states.shape[0]
     cur = states.copy()
@@ -183,8 +183,8 @@ def rollout_kernel(states, depth, rates, ctrl_sigma, rng, Q, W, L, G, P, out_val
     alive = np.arange(m)
     acts = np.empty(m, dtype=np.int64)
     weight = np.ones(m)
-    gamma = Q[Q_GAMMA]
-    dt, vmax, burn = Q[Q_DT], Q[Q_VMAX], Q[Q_FUEL_BURN]
+    gamma = Q.gamma
+    dt, vmax, burn = Q.dt, Q.vmax, Q.fuel_burn
     n_alive = m
     steps = 0
     for k in range(m):
@@ -198,14 +198,11 @@ def rollout_kernel(states, depth, rates, ctrl_sigma, rng, Q, W, L, G, P, out_val
             a = policy_one(cur, k, Q, W, L, G, P)
             for c in range(cur.shape[1]):
                 buf[j, c] = cur[k, c]
-            a = flown_action(a, Q[Q_PILOT_DEV], rng)
+            a = flown_action(a, Q.pilot_dev, rng)
             acts[j] = a
             if a != LAND:
-                alpha = rates[a, 0] + ctrl_sigma[0] * rng.standard_normal()
-                dh = rates[a, 1] + ctrl_sigma[1] * rng.standard_normal()
-                dth = rates[a, 2] + ctrl_sigma[2] * rng.standard_normal()
-                eq2_step(buf, buf, j, alpha, dh, dth, dt, vmax, burn)
-        hits = hit_codes(buf[:n_alive], W, Q[Q_RADIUS])
+                noisy_eq2_step(buf, buf, j, a, rates, ctrl_sigma, rng, dt, vmax, burn)
+        hits = hit_codes(buf[:n_alive], W, Q.radius)
         kept = 0
         for j in range(n_alive):
             k = alive[j]
@@ -221,7 +218,7 @@ def rollout_kernel(states, depth, rates, ctrl_sigma, rng, Q, W, L, G, P, out_val
                 alive[kept] = k
                 kept += 1
         n_alive = kept
-    if Q[Q_TAIL] > 0.5:
+    if Q.tail > 0.5:
         for j in range(n_alive):
             k = alive[j]
             out_values[k] += weight[k] * value_to_go(cur[k, 0], cur[k, 1], cur[k, 2], cur[k, 3], Q, G)

@@ -24,16 +24,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planners.abt.observation_index import LINEAR_LOOKUP_MAX
+from planners.abt.observation_index import LINEAR_LOOKUP_MAX, tree_nodes
 from planners.heli.config import HeliPOMDPConfig, SteeringParams
-from planners.heli.descent import descend_kernel
+from planners.heli.descent import ActionStats, Grouping, Scratch, StepModel, descend_kernel
 from planners.heli.guide import GuideTable
-from planners.heli.kernels import (OUTCOME_NAMES, Q_CAN_LAND, Q_CAPTURE, Q_CEILING, Q_CLIMB, Q_COLLISION, Q_COUNT,
-                                   Q_CRUISE, Q_DT, Q_FINAL_REWARD, Q_FINAL_TOP, Q_FUEL_BURN, Q_FUEL_OUT, Q_GAMMA,
-                                   Q_GOAL, Q_GOAL_E, Q_GOAL_H, Q_GOAL_N, Q_GOAL_ON, Q_GOAL_R, Q_LAND_AGL, Q_LAND_FAIL,
-                                   Q_LAND_OK, Q_LAND_SPEED, Q_MAP_E, Q_MAP_HALF, Q_MAP_N, Q_METRIC_3D, Q_PILOT_DEV,
-                                   Q_RADIUS, Q_STEP, Q_TAIL, Q_TURN_STEP, Q_VMAX, hit_codes, policy_kernel,
-                                   rollout_kernel, shield_refusals, step_kernel)
+from planners.heli.kernels import (OUTCOME_NAMES, STEP_PARAMS_DTYPE, hit_codes, policy_kernel, rollout_kernel,
+                                   shield_refusals, step_kernel)
 from planners.pomdp.problem import StepResult
 from scenarios.helicopter import ALT, NAVIGATION_ACTIONS, OBS_DIM, STATE_DIM, Action
 from scenarios.no_fly import NoFlyZone, ZoneSet
@@ -123,44 +119,44 @@ class HeliPOMDP:
         self.refresh_zones()
 
     # ----- configuration that changes while flying ------------------------------------------
-    def _make_q(self) -> np.ndarray:
+    def _make_q(self) -> np.void:
         c, rw, v = self.config, self.config.rewards, self.model.vehicle
-        q = np.zeros(Q_COUNT)
-        q[Q_GAMMA] = c.discount
-        q[Q_STEP] = rw.step
-        q[Q_CEILING] = rw.above_ceiling
-        q[Q_COLLISION] = rw.collision
-        q[Q_GOAL] = rw.goal
-        q[Q_LAND_OK] = rw.land_success
-        q[Q_LAND_FAIL] = rw.land_failure
-        q[Q_FUEL_OUT] = rw.fuel_out
+        q = np.zeros(1, STEP_PARAMS_DTYPE)[0]
+        q["gamma"] = c.discount
+        q["step"] = rw.step
+        q["ceiling"] = rw.above_ceiling
+        q["collision"] = rw.collision
+        q["goal"] = rw.goal
+        q["land_ok"] = rw.land_success
+        q["land_fail"] = rw.land_failure
+        q["fuel_out"] = rw.fuel_out
         h = self.world.hospital
-        q[Q_GOAL_N], q[Q_GOAL_E], q[Q_GOAL_H] = h.north, h.east, h.elevation
-        q[Q_GOAL_R] = c.goal_radius_m
-        q[Q_GOAL_ON] = 1.0 if self.goal_active else 0.0
-        q[Q_LAND_AGL] = c.land_max_agl_m
-        q[Q_LAND_SPEED] = c.land_max_speed_mps
+        q["goal_n"], q["goal_e"], q["goal_h"] = h.north, h.east, h.elevation
+        q["goal_r"] = c.goal_radius_m
+        q["goal_on"] = 1.0 if self.goal_active else 0.0
+        q["land_agl"] = c.land_max_agl_m
+        q["land_speed"] = c.land_max_speed_mps
         # The landing problem starts within the pick-up radius of its touchdown point, inside the map:
         # leaving the map there only moves away from the objective, and an exit valued by the
         # (optimistic) cost-to-go would look better than a slow real landing. So it has no exit.
-        q[Q_MAP_HALF] = np.inf if self.landing else 0.5 * c.local_map_m
+        q["map_half"] = np.inf if self.landing else 0.5 * c.local_map_m
         # For the same reason a landing rollout that has not landed when its depth runs out gets no
         # value-to-go: the guide's cost-to-go assumes a quick landing, which on a small zone takes
         # the controller tens of steps; the rollouts themselves must show the landing.
-        q[Q_TAIL] = 0.0 if self.landing else 1.0
-        q[Q_FINAL_REWARD] = self.table.final_reward
-        q[Q_FINAL_TOP] = self.table.final_top_m
-        q[Q_CAPTURE] = self.table.capture_m
-        q[Q_CAN_LAND] = 1.0 if self.landing else 0.0
-        q[Q_METRIC_3D] = 1.0 if self.table.metric_3d else 0.0
-        q[Q_RADIUS] = v.radius_m
-        q[Q_CRUISE] = self.steering.cruise_speed_mps
-        q[Q_CLIMB] = v.climb_rate
-        q[Q_DT] = v.dt_s
-        q[Q_VMAX] = v.v_max
-        q[Q_FUEL_BURN] = v.fuel_per_step_kg
-        q[Q_TURN_STEP] = self.turn_step_rad
-        q[Q_PILOT_DEV] = c.pilot_deviation_prob
+        q["tail"] = 0.0 if self.landing else 1.0
+        q["final_reward"] = self.table.final_reward
+        q["final_top"] = self.table.final_top_m
+        q["capture"] = self.table.capture_m
+        q["can_land"] = 1.0 if self.landing else 0.0
+        q["metric_3d"] = 1.0 if self.table.metric_3d else 0.0
+        q["radius"] = v.radius_m
+        q["cruise"] = self.steering.cruise_speed_mps
+        q["climb"] = v.climb_rate
+        q["dt"] = v.dt_s
+        q["vmax"] = v.v_max
+        q["fuel_burn"] = v.fuel_per_step_kg
+        q["turn_step"] = self.turn_step_rad
+        q["pilot_dev"] = c.pilot_deviation_prob
         return q
 
     def set_table(self, table: GuideTable) -> None:
@@ -171,19 +167,19 @@ class HeliPOMDP:
         self.table = table
         self._G = guide_arrays(table)
         if hasattr(self, "_Q"):
-            self._Q[Q_FINAL_REWARD] = table.final_reward
-            self._Q[Q_FINAL_TOP] = table.final_top_m
-            self._Q[Q_CAPTURE] = table.capture_m
-            self._Q[Q_METRIC_3D] = 1.0 if table.metric_3d else 0.0
+            self._Q["final_reward"] = table.final_reward
+            self._Q["final_top"] = table.final_top_m
+            self._Q["capture"] = table.capture_m
+            self._Q["metric_3d"] = 1.0 if table.metric_3d else 0.0
 
     def recentre(self, north: float, east: float) -> None:
         """Move the local map to be centred on (north, east) (every step: the belief's mean)."""
-        self._Q[Q_MAP_N] = north
-        self._Q[Q_MAP_E] = east
+        self._Q["map_n"] = north
+        self._Q["map_e"] = east
 
     @property
     def local_centre(self) -> tuple[float, float]:
-        return float(self._Q[Q_MAP_N]), float(self._Q[Q_MAP_E])
+        return float(self._Q["map_n"]), float(self._Q["map_e"])
 
     def refresh_zones(self) -> None:
         """Re-read the live no-fly zone set (after a zone appeared or was removed)."""
@@ -229,9 +225,9 @@ class HeliPOMDP:
         term = np.empty(m, dtype=np.bool_)
         outcome = np.empty(m, dtype=np.int64)
         q = self._Q
-        if not pilot and q[Q_PILOT_DEV] > 0.0:
+        if not pilot and q["pilot_dev"] > 0.0:
             q = q.copy()
-            q[Q_PILOT_DEV] = 0.0
+            q["pilot_dev"] = 0.0
         step_kernel(states, acts, self.action_ids, self._rates, self._ctrl_sigma, self._obs_sigma, rng, q,
                     self._W, self._L, self._G, nxt, obs, rew, term, outcome)
         return nxt, obs, rew, term, outcome
@@ -249,12 +245,13 @@ class HeliPOMDP:
         te = np.empty((m, depth_cap + 1), dtype=np.bool_)
         lengths = np.empty(m, dtype=np.int64)
         leaf = np.empty(m, dtype=np.bool_)
+        stats = ActionStats(tree.q_sum, tree.q_count, tree.pending)
+        grouping = Grouping(index.scale, index.threshold, index.offsets, LINEAR_LOOKUP_MAX, index.kernel_arrays())
+        model = StepModel(self.action_ids, self._rates, self._ctrl_sigma, self._obs_sigma, self._Q, self._W,
+                          self._L, self._G)
         size, slots, steps = descend_kernel(
-            np.ascontiguousarray(states, dtype=np.float64), tree.root, first_action, depth_cap,
-            config.exploration, tree.q_sum, tree.q_count, tree.pending, index.scale, index.threshold,
-            index.offsets, LINEAR_LOOKUP_MAX, tree.obs_rep, tree.parent, tree.parent_action, tree.depth,
-            tree.size, *index.kernel_arrays(), self.action_ids, self._rates, self._ctrl_sigma, self._obs_sigma,
-            rng, self._Q, self._W, self._L, self._G, st, nd, ac, rw, te, lengths, leaf)
+            np.ascontiguousarray(states, dtype=np.float64), tree.root, first_action, depth_cap, config.exploration,
+            stats, tree_nodes(tree), tree.size, grouping, model, rng, Scratch(st, nd, ac, rw, te, lengths, leaf))
         tree.size = int(size)
         index.note_slots_used(slots)
         return (st, nd, ac, rw, te, lengths, leaf), int(steps)

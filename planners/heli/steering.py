@@ -26,12 +26,6 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
-from planners.heli.config import (S_ACCEL, S_ALT_TOL, S_CLIMB, S_CREEP, S_CRUISE_CLEAR, S_CRUISE_SPEED, S_DT,
-                                  S_FINAL_CLEAR, S_FINAL_FLOOR, S_FINAL_FLOOR_RADIUS, S_FINAL_RADIUS,
-                                  S_HEADING_TOL, S_LAND_AGL, S_LAND_SPEED, S_RADIUS,
-                                  S_LOOKAHEAD, S_SAFETY_CLEAR, S_SAMPLE, S_SLOW_HOPS, S_SPEED_TOL, S_STOP_TURN,
-                                  S_TURN,
-                                  S_VMAX, S_ZONE_KEEP)
 from scenarios.jit import FASTMATH
 from scenarios.lz_locator import row_at
 from scenarios.no_fly import zone_clearance_one
@@ -43,7 +37,7 @@ LANDING_FAR_M = 2000.0  # beyond this the landing approach cruises like navigati
 # The kernels' world arrives as tuples (as in kernels.py): T the terrain raster (z, n0, e0, cell); L the
 # target landing zone's locator (scenarios.lz_locator arrays x0, y0, cell, nx, ny, start, tri, xy; empty
 # arrays: no landing target); Z the active no-fly zones (circ, verts, offs, lims, boxes). P holds the
-# steering parameters at the config.S_* indices.
+# steering parameters (a config.STEERING_DTYPE record).
 
 # Where the aircraft stands against its target, computed once per state and read by every rule.
 Situation = namedtuple("Situation", [
@@ -148,25 +142,25 @@ def zone_shield(a, n, e, h, yaw, v, Z, P):
     circ, verts, offs, lims, boxes = Z
     if a == LAND or a == DECELERATE or circ.shape[0] + offs.shape[0] - 1 <= 0:
         return a
-    dt = P[S_DT]
-    dv = P[S_ACCEL] * dt
-    radius = P[S_RADIUS]
+    dt = P.dt
+    dv = P.accel * dt
+    radius = P.radius
     new_yaw = yaw
     if a == TURN_LEFT:
-        new_yaw = yaw - P[S_TURN] * dt
+        new_yaw = yaw - P.turn * dt
     elif a == TURN_RIGHT:
-        new_yaw = yaw + P[S_TURN] * dt
+        new_yaw = yaw + P.turn * dt
     new_h = h
     if a == CLIMB:
-        new_h = h + P[S_CLIMB] * dt
+        new_h = h + P.climb * dt
     elif a == DESCEND:
-        new_h = h - P[S_CLIMB] * dt
+        new_h = h - P.climb * dt
     if v < 0.5 and a != ACCELERATE:
-        drift = dt * P[S_CREEP]
+        drift = dt * P.creep
         clear = path_clearance(n, e, new_h, new_yaw, 0.0, drift, 0.5 * radius, Z, drift + radius)
         return DECELERATE if clear < radius else a
-    keep = radius + P[S_ZONE_KEEP]
-    after = min(v + dv, P[S_VMAX]) if a == ACCELERATE else v
+    keep = radius + P.zone_keep
+    after = min(v + dv, P.vmax) if a == ACCELERATE else v
     here = zone_clearance_one(n, e, h, circ, verts, offs, lims, boxes, keep)
     this_step = dt * v
     clear = path_clearance(n, e, new_h, yaw, 0.0, this_step, 0.5 * keep, Z, keep)
@@ -185,12 +179,12 @@ def creep(s, along, alt_tol, capture, ch, sh, T, P):
     the noise (a few metres a step, forward only: the speed is clipped at 0), and the altitude
     actions keep the height in its band meanwhile; decelerate ends the creep (the step still flies
     at the old speed) once this step reaches the point."""
-    dt = P[S_DT]
-    dh_step = P[S_CLIMB] * dt
+    dt = P.dt
+    dh_step = P.climb * dt
     if s.v >= 0.5 and dt * s.v >= along - capture:
         return DECELERATE
     # The ground a creeping step (at most creep speed) may reach, with the floor above it.
-    reach = dt * P[S_CREEP]
+    reach = dt * P.creep
     ahead = max(ground_at(T, s.n, s.e), ground_at(T, s.n + reach * ch, s.e + reach * sh)) + s.floor_clear
     if s.alt_err > -alt_tol and s.h - dh_step >= ahead:
         return DESCEND
@@ -210,9 +204,9 @@ def steer_one(n, e, h, yaw, v, tn, te, th, landing, can_land, capture, T, L, Z, 
 @njit(cache=True, fastmath=FASTMATH, inline="always")
 def steer_plan(n, e, h, yaw, v, tn, te, th, landing, can_land, capture, T, L, P):
     """The controller's action for one state, no-fly zones aside; see the module docstring."""
-    dt = P[S_DT]
-    dv = P[S_ACCEL] * dt
-    floor_clear = P[S_SAFETY_CLEAR]
+    dt = P.dt
+    dv = P.accel * dt
+    floor_clear = P.safety_clear
     ground = ground_at(T, n, e)
     agl = h - ground
     dn = tn - n
@@ -220,15 +214,15 @@ def steer_plan(n, e, h, yaw, v, tn, te, th, landing, can_land, capture, T, L, P)
     d = np.hypot(dn, de)
 
     # 1. land
-    if landing and can_land and v < P[S_LAND_SPEED] and agl <= P[S_LAND_AGL] and over_zone(L, n, e):
+    if landing and can_land and v < P.land_speed and agl <= P.land_agl and over_zone(L, n, e):
         return LAND
 
     hop = dt * dv
-    slow = v < P[S_CREEP]  # at rest for turning on the spot: the noise alone leaves 0-5 m/s
+    slow = v < P.creep  # at rest for turning on the spot: the noise alone leaves 0-5 m/s
     herr = wrap(np.arctan2(de, dn) - yaw) if d > 1e-6 else 0.0
     turn = TURN_RIGHT if herr > 0 else TURN_LEFT
-    if landing and d < min(P[S_FINAL_FLOOR_RADIUS], 2.0 * capture + 50.0):
-        floor_clear = P[S_FINAL_FLOOR]  # the last metres of the approach: over the (flat) zone
+    if landing and d < min(P.final_floor_radius, 2.0 * capture + 50.0):
+        floor_clear = P.final_floor  # the last metres of the approach: over the (flat) zone
 
     moving = v >= 0.5
     if agl < floor_clear:
@@ -245,17 +239,17 @@ def steer_plan(n, e, h, yaw, v, tn, te, th, landing, can_land, capture, T, L, P)
 def desired_altitude(n, e, ground, dn, de, d, th, landing, T, P):
     """The highest surface on the way to the target plus the clearance (shrinking to the final one
     on the landing approach), and at least the target's altitude."""
-    sample = P[S_SAMPLE]
-    clear = P[S_CRUISE_CLEAR]
+    sample = P.sample
+    clear = P.cruise_clear
     if landing:
-        span = P[S_FINAL_RADIUS] - 100.0
+        span = P.final_radius - 100.0
         f = min(max((d - 100.0) / span, 0.0), 1.0) if span > 0 else 1.0
-        clear = P[S_FINAL_CLEAR] + (P[S_CRUISE_CLEAR] - P[S_FINAL_CLEAR]) * f
+        clear = P.final_clear + (P.cruise_clear - P.final_clear) * f
     alt_des = max(th, ground + clear)
     if d > 1.0:
         # En route the target is a point on the way (the next vertex, a pursuit point): the terrain
         # beyond it is on the way too. A landing approach ends at its target.
-        window = min(P[S_LOOKAHEAD], d + 100.0) if landing else P[S_LOOKAHEAD]
+        window = min(P.lookahead, d + 100.0) if landing else P.lookahead
         cb = dn / d
         sb = de / d
         x = sample
@@ -270,17 +264,17 @@ def approach_action(s, capture, T, L, P):
     """3. the approach: plan the along-track motion, then check the terrain over that motion only
     (the aircraft stops at the touchdown point; what lies beyond it does not matter). "There":
     within the capture radius of the touchdown point, or at rest anywhere over the zone."""
-    dt = P[S_DT]
+    dt = P.dt
     ch = np.cos(s.yaw)
     sh = np.sin(s.yaw)
     over_here = s.slow and over_zone(L, s.n, s.e)
     if s.d <= capture or over_here:
         return touchdown_action(s, over_here, ch, sh, L, P)
-    dv = P[S_ACCEL] * dt
+    dv = P.accel * dt
     hop = dt * dv
     along = s.d * np.cos(s.herr)
-    if s.slow and abs(s.herr) <= P[S_HEADING_TOL] and along < hop:
-        return creep(s, along, P[S_ALT_TOL], capture, ch, sh, T, P)
+    if s.slow and abs(s.herr) <= P.heading_tol and along < hop:
+        return creep(s, along, P.alt_tol, capture, ch, sh, T, P)
     plan = approach_plan(s, along, P)
     return approach_checked(s, plan, T, P)
 
@@ -288,16 +282,16 @@ def approach_action(s, capture, T, L, P):
 @njit(cache=True, fastmath=FASTMATH, inline="always")
 def touchdown_action(s, over_here, ch, sh, L, P):
     """There: stop over the zone, then settle to the touchdown altitude."""
-    dt = P[S_DT]
-    alt_tol = P[S_ALT_TOL]
+    dt = P.dt
+    alt_tol = P.alt_tol
     # Over the zone where this step ends (it flies at the old speed): no need to stop first.
     stays = over_zone(L, s.n + dt * s.v * ch, s.e + dt * s.v * sh)
     if s.moving and not (over_here and stays):
         return DECELERATE
     # At rest over the zone (flat by construction) the final floor holds wherever the
     # aircraft stopped: with the safety floor it would hover forever just above 55 m AGL.
-    floor_here = P[S_FINAL_FLOOR] if over_here else s.floor_clear
-    if s.alt_err > alt_tol and s.agl - P[S_CLIMB] * dt >= floor_here:
+    floor_here = P.final_floor if over_here else s.floor_clear
+    if s.alt_err > alt_tol and s.agl - P.climb * dt >= floor_here:
         return DESCEND
     if s.alt_err < -alt_tol:
         return CLIMB
@@ -307,18 +301,18 @@ def touchdown_action(s, over_here, ch, sh, L, P):
 @njit(cache=True, fastmath=FASTMATH, inline="always")
 def approach_plan(s, along, P):
     """The along-track move of the approach: turn on the spot, brake, hold or accelerate."""
-    dt = P[S_DT]
-    vmax = P[S_VMAX]
-    dv = P[S_ACCEL] * dt
+    dt = P.dt
+    vmax = P.vmax
+    dv = P.accel * dt
     hop = dt * dv
     v = s.v
-    if abs(s.herr) > P[S_STOP_TURN]:
+    if abs(s.herr) > P.stop_turn:
         return s.turn if s.slow else DECELERATE
     # Faster than one hop a step (20 m/s, give or take the noise): brake so as to reach it
     # `slow_approach_hops` hops short of the point (config.SteeringParams: the last heading
     # corrections are made close in).
     fast = v > 1.5 * dv
-    slack = P[S_SLOW_HOPS] * hop if fast else 0.0
+    slack = P.slow_hops * hop if fast else 0.0
     b_now = brake_distance(v, dt, dv)
     e_brake = abs(along - slack - b_now)
     e_hold = abs(along - slack - dt * v - b_now)
@@ -326,7 +320,7 @@ def approach_plan(s, along, P):
     if s.moving and e_brake <= e_hold and e_brake <= e_acc:
         # A heading correction is one step not braking: the slow steps' slack pays for it
         # as long as the stop would not pass the point.
-        if fast and abs(s.herr) > P[S_HEADING_TOL] and along - dt * v - b_now >= -0.5 * hop:
+        if fast and abs(s.herr) > P.heading_tol and along - dt * v - b_now >= -0.5 * hop:
             return HOLD
         return DECELERATE
     if e_acc < e_hold and e_acc < e_brake and v < vmax - 0.5:
@@ -337,12 +331,12 @@ def approach_plan(s, along, P):
 @njit(cache=True, fastmath=FASTMATH, inline="always")
 def approach_checked(s, plan, T, P):
     """The approach's action for `plan`, checked against the terrain over the motion it plans."""
-    dt = P[S_DT]
-    vmax = P[S_VMAX]
-    dv = P[S_ACCEL] * dt
-    dh_step = P[S_CLIMB] * dt
-    sample = P[S_SAMPLE]
-    alt_tol = P[S_ALT_TOL]
+    dt = P.dt
+    vmax = P.vmax
+    dv = P.accel * dt
+    dh_step = P.climb * dt
+    sample = P.sample
+    alt_tol = P.alt_tol
     v = s.v
     if plan == DECELERATE:
         fly = brake_distance(v, dt, dv)
@@ -374,7 +368,7 @@ def approach_checked(s, plan, T, P):
     descend_ok = (worst_flat + dh_step <= 0.0) and (s.agl - dh_step >= s.floor_clear)
     if plan == TURN_LEFT or plan == TURN_RIGHT:
         return plan
-    if abs(s.herr) > P[S_HEADING_TOL]:
+    if abs(s.herr) > P.heading_tol:
         return s.turn
     if abs(s.alt_err) > alt_tol:
         if s.alt_err < 0:
@@ -394,14 +388,14 @@ def approach_checked(s, plan, T, P):
 def en_route_action(s, T, P):
     """2. terrain safety along the current heading (at rest: as if about to move at one step's
     speed), then 3-6 en route: speed, heading, altitude, hold."""
-    dt = P[S_DT]
-    vmax = P[S_VMAX]
-    dv = P[S_ACCEL] * dt
-    dh_step = P[S_CLIMB] * dt
-    sample = P[S_SAMPLE]
-    alt_tol = P[S_ALT_TOL]
+    dt = P.dt
+    vmax = P.vmax
+    dv = P.accel * dt
+    dh_step = P.climb * dt
+    sample = P.sample
+    alt_tol = P.alt_tol
     v = s.v
-    worst, worst_wait, worst_flat, next_need = envelope(s.n, s.e, s.h, s.yaw, s.step, P[S_LOOKAHEAD], sample,
+    worst, worst_wait, worst_flat, next_need = envelope(s.n, s.e, s.h, s.yaw, s.step, P.lookahead, sample,
                                                         s.floor_clear, dh_step, T)
     if s.moving:
         if worst > 0.0:
@@ -416,20 +410,20 @@ def en_route_action(s, T, P):
         return CLIMB  # at rest: climb on the spot until moving off is safe
     descend_ok = (worst_wait + dh_step <= 0.0) and (s.agl - dh_step >= s.floor_clear)
 
-    v_des = P[S_CRUISE_SPEED]
-    tol = P[S_SPEED_TOL]
+    v_des = P.cruise_speed
+    tol = P.speed_tol
     # A target inside the turning circle (radius v / turn rate) is circled forever at speed: slow down.
     # Close to it even at the lowest speed: stop and turn on the spot.
-    if abs(s.herr) > np.pi / 3.0 and s.d < 2.0 * v / P[S_TURN] + 2.0 * sample:
+    if abs(s.herr) > np.pi / 3.0 and s.d < 2.0 * v / P.turn + 2.0 * sample:
         v_des = min(v_des, dv)
-        if s.d < 2.0 * dv / P[S_TURN] + 2.0 * sample:
+        if s.d < 2.0 * dv / P.turn + 2.0 * sample:
             v_des = 0.0
     if v > v_des + tol or (v_des == 0.0 and s.moving):
         return DECELERATE
-    if abs(s.herr) > P[S_HEADING_TOL]:
+    if abs(s.herr) > P.heading_tol:
         # A turn swings the path over other ground: climb first if the new heading needs it.
-        new_yaw = s.yaw + (1.0 if s.herr > 0 else -1.0) * P[S_TURN] * dt
-        if envelope(s.n, s.e, s.h, new_yaw, s.step, P[S_LOOKAHEAD], sample, s.floor_clear, dh_step, T)[1] > 0.0:
+        new_yaw = s.yaw + (1.0 if s.herr > 0 else -1.0) * P.turn * dt
+        if envelope(s.n, s.e, s.h, new_yaw, s.step, P.lookahead, sample, s.floor_clear, dh_step, T)[1] > 0.0:
             return CLIMB
         return s.turn
     if abs(s.alt_err) > alt_tol:
