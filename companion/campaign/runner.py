@@ -106,8 +106,6 @@ def _threads(client) -> dict:
 
 
 def run(plan: Plan, store: RunStore, progress: bool = True, log=print) -> Outcome:
-    from dask.distributed import as_completed
-
     specs = plan.specs()
     todo = [s for s in specs if s.key not in store.done]
     out = Outcome()
@@ -118,107 +116,137 @@ def run(plan: Plan, store: RunStore, progress: bool = True, log=print) -> Outcom
     try:
         out.workers = cluster.workers()
         out.cluster_s = time.perf_counter() - t0
-        client = cluster.client
-        tag = uuid.uuid4().hex[:8]          # task keys unique on a long-lived scheduler
-        prepares, first = {}, None
-        for spec in todo:
-            g = (spec.scenario, spec.graph)
-            if g not in prepares:
-                prepares[g] = client.submit(flights.prepare, spec.scenario, spec.graph, spec.settings,
-                                            warm=first is None, after=first,
-                                            key=f"prepare-s{spec.scenario}-g{spec.graph}-{tag}", pure=False)
-                first = first or prepares[g]
-        # A graph's runs are submitted once its preparation is done, as tasks of their own (no Dask
-        # dependency on it: a dependent task waits on the worker that holds its input until another worker
-        # steals it, measured at up to 1.2 s idle between a worker's runs), and no more at a time than the
-        # cluster has threads: Dask hands a task to the least busy worker, so each goes to a free one (a
-        # few tasks are not queued on the scheduler whatever its worker-saturation, and a worker holding
-        # a second run while another is idle waits for work stealing). In the plan's order (run seed
-        # outermost): an interrupted campaign has whole cells.
-        order = {spec.key: i for i, spec in enumerate(todo)}
-        by_graph: dict = {}
-        for spec in todo:
-            by_graph.setdefault((spec.scenario, spec.graph), []).append(spec)
-        graph_of = {f.key: g for g, f in prepares.items()}
-        futures: dict = {}
-        preloads: dict = {}                    # worker -> its preload (all of them, for the outcome)
-        loading: dict = {}                     # worker -> its preload, while it runs: that worker is busy
-        preload_of: dict = {}                  # preload key -> worker
-        ready: list = []                       # runs whose graph is prepared, not yet submitted
-        pending = as_completed(list(prepares.values()))
-        prepared = 0
-
-        def top_up() -> None:
-            threads = _threads(client)
-            for addr in [a for a in loading if a not in threads]:      # a preload's worker is gone
-                del loading[addr]
-            free = max(1, sum(threads.values())) - len(futures) - len(loading)
-            while ready and free > 0:
-                spec = ready.pop(0)
-                fut = client.submit(flights.fly, spec, key=f"run-{spec.key}-{tag}", pure=False)
-                futures[fut.key] = spec
-                pending.add(fut)
-                out.submitted += 1
-                free -= 1
-
         keys = {s.key for s in specs}
         ok = sum(1 for r in store.records if r.get("success") and r["key"] in keys)
-        done_before = len(specs) - len(todo)
-        bar = _progress(len(specs), done_before, progress)
-        bar.set_postfix_str(f"{ok} ok")
+        bar = _progress(len(specs), len(specs) - len(todo), progress)
+        flow = _TaskFlow(cluster.client, todo, store, out, bar, ok)
         try:
-            for fut in pending:
-                if fut.key in preload_of:                 # a worker has loaded (or failed to): free now
-                    loading.pop(preload_of[fut.key], None)
-                    top_up()
-                    continue
-                if fut.key in graph_of:
-                    prepared += 1
-                    graph_specs = by_graph[graph_of[fut.key]]
-                    if fut.status == "finished":
-                        if fut.key == first.key:
-                            preloads = _preload(client, todo[0], fut.result()["worker"], tag)
-                            loading = dict(preloads)
-                            preload_of.update({f.key: a for a, f in preloads.items()})
-                            for f in preloads.values():
-                                pending.add(f)
-                        ready = sorted(ready + graph_specs, key=lambda sp: order[sp.key])
-                        top_up()
-                        continue
-                    exc = fut.exception()
-                    msg = f"{type(exc).__name__}: {exc}".splitlines()[0]
-                    for spec in graph_specs:            # its runs cannot fly: each reported, left for later
-                        out.errors.append((spec.key, msg))
-                        bar.write(f"sm2p campaign: run {spec.key} raised {msg} (left for the next start)",
-                                  file=sys.stderr)
-                        bar.update(1)
-                    if prepared == len(prepares) and not futures and not ready:
-                        break
-                    continue
-                spec = futures.pop(fut.key)
-                if fut.status == "finished":
-                    rec = fut.result()
-                    out.received[spec.key] = time.time()
-                    store.append(rec)
-                    out.written += 1
-                    ok += bool(rec.get("success"))
-                else:
-                    exc = fut.exception()
-                    msg = f"{type(exc).__name__}: {exc}".splitlines()[0]
-                    out.errors.append((spec.key, msg))
-                    bar.write(f"sm2p campaign: run {spec.key} raised {msg} (left for the next start)", file=sys.stderr)
-                bar.update(1)
-                bar.set_postfix_str(f"{ok} ok")
-                fut.release()
-                top_up()
-                if prepared == len(prepares) and not futures and not ready:
+            for fut in flow.pending:
+                if flow.handle(fut):
                     break        # every run is in: a preload pinned to a lost worker is not waited for
         finally:
             bar.close()
-        for f in [*prepares.values(), *preloads.values()]:
+        for f in [*flow.prepares.values(), *flow.preloads.values()]:
             if f.status == "finished":
                 out.prepared.append(f.result())
         out.runs_s = time.perf_counter() - t0 - out.cluster_s
     finally:
         cluster.close()
     return out
+
+
+class _TaskFlow:
+    """One campaign's tasks on the cluster: each graph's preparation, then its runs.
+
+    A graph's runs are submitted once its preparation is done, as tasks of their own (no Dask
+    dependency on it: a dependent task waits on the worker that holds its input until another worker
+    steals it, measured at up to 1.2 s idle between a worker's runs), and no more at a time than the
+    cluster has threads: Dask hands a task to the least busy worker, so each goes to a free one (a
+    few tasks are not queued on the scheduler whatever its worker-saturation, and a worker holding
+    a second run while another is idle waits for work stealing). In the plan's order (run seed
+    outermost): an interrupted campaign has whole cells."""
+
+    def __init__(self, client, todo: list, store: RunStore, out: Outcome, bar, ok: int) -> None:
+        from dask.distributed import as_completed
+
+        self.client, self.todo, self.store, self.out, self.bar, self.ok = client, todo, store, out, bar, ok
+        self.tag = uuid.uuid4().hex[:8]          # task keys unique on a long-lived scheduler
+        self.order = {spec.key: i for i, spec in enumerate(todo)}
+        self.by_graph: dict = {}
+        for spec in todo:
+            self.by_graph.setdefault((spec.scenario, spec.graph), []).append(spec)
+        self.prepares, self.first = self._submit_prepares()
+        self.graph_of = {f.key: g for g, f in self.prepares.items()}
+        self.futures: dict = {}                  # run key -> its spec, while it runs
+        self.preloads: dict = {}                 # worker -> its preload (all of them, for the outcome)
+        self.loading: dict = {}                  # worker -> its preload, while it runs: that worker is busy
+        self.preload_of: dict = {}               # preload key -> worker
+        self.ready: list = []                    # runs whose graph is prepared, not yet submitted
+        self.prepared = 0
+        self.pending = as_completed(list(self.prepares.values()))   # every task, in the order they finish
+        self.bar.set_postfix_str(f"{ok} ok")
+
+    def _submit_prepares(self):
+        prepares, first = {}, None
+        for spec in self.todo:
+            g = (spec.scenario, spec.graph)
+            if g not in prepares:
+                prepares[g] = self.client.submit(flights.prepare, spec.scenario, spec.graph, spec.settings,
+                                                 warm=first is None, after=first,
+                                                 key=f"prepare-s{spec.scenario}-g{spec.graph}-{self.tag}",
+                                                 pure=False)
+                first = first or prepares[g]
+        return prepares, first
+
+    def handle(self, fut) -> bool:
+        """Act on a finished task; True once every run is in."""
+        if fut.key in self.preload_of:           # a worker has loaded (or failed to): free now
+            self.loading.pop(self.preload_of[fut.key], None)
+            self.top_up()
+            return False
+        if fut.key in self.graph_of:
+            return self._on_prepared(fut)
+        self._on_run(fut)
+        return self._all_in()
+
+    def _all_in(self) -> bool:
+        return self.prepared == len(self.prepares) and not self.futures and not self.ready
+
+    def _on_prepared(self, fut) -> bool:
+        self.prepared += 1
+        graph_specs = self.by_graph[self.graph_of[fut.key]]
+        if fut.status == "finished":
+            if fut.key == self.first.key:
+                self._start_preloads(fut.result()["worker"])
+            self.ready = sorted(self.ready + graph_specs, key=lambda sp: self.order[sp.key])
+            self.top_up()
+            return False
+        msg = _first_line(fut.exception())
+        for spec in graph_specs:                 # its runs cannot fly: each reported, left for later
+            self._report_error(spec, msg)
+            self.bar.update(1)
+        return self._all_in()
+
+    def _start_preloads(self, done_on: str) -> None:
+        self.preloads = _preload(self.client, self.todo[0], done_on, self.tag)
+        self.loading = dict(self.preloads)
+        self.preload_of.update({f.key: a for a, f in self.preloads.items()})
+        for f in self.preloads.values():
+            self.pending.add(f)
+
+    def _on_run(self, fut) -> None:
+        spec = self.futures.pop(fut.key)
+        if fut.status == "finished":
+            rec = fut.result()
+            self.out.received[spec.key] = time.time()
+            self.store.append(rec)
+            self.out.written += 1
+            self.ok += bool(rec.get("success"))
+        else:
+            self._report_error(spec, _first_line(fut.exception()))
+        self.bar.update(1)
+        self.bar.set_postfix_str(f"{self.ok} ok")
+        fut.release()
+        self.top_up()
+
+    def _report_error(self, spec, msg: str) -> None:
+        self.out.errors.append((spec.key, msg))
+        self.bar.write(f"sm2p campaign: run {spec.key} raised {msg} (left for the next start)", file=sys.stderr)
+
+    def top_up(self) -> None:
+        """Submit ready runs while the cluster has a free thread (a worker still preloading is busy)."""
+        threads = _threads(self.client)
+        for addr in [a for a in self.loading if a not in threads]:      # a preload's worker is gone
+            del self.loading[addr]
+        free = max(1, sum(threads.values())) - len(self.futures) - len(self.loading)
+        while self.ready and free > 0:
+            spec = self.ready.pop(0)
+            fut = self.client.submit(flights.fly, spec, key=f"run-{spec.key}-{self.tag}", pure=False)
+            self.futures[fut.key] = spec
+            self.pending.add(fut)
+            self.out.submitted += 1
+            free -= 1
+
+
+def _first_line(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {exc}".splitlines()[0]
