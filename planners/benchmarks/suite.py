@@ -23,7 +23,7 @@ class PublishedFigure:
 # the "hypothesis" leaf (4 a leaf) over "mdp", UCB 10 over 4. Episodes a batch (episodes descend
 # together, Python's cost paid once a depth): 128 on RockSample(7,8) and 64 on Tag, 2.5 and 1.4 times
 # the episodes a second of 32 and neutral on the return within 50 runs (README, "Results on a quiet
-# machine"); RockSample(11,11) keeps 32 (not measured with more). POMCP keeps the UCB constant and depth of `sm2p bench abt` on RockSample.
+# machine"); RockSample(11,11) keeps 32 (128 measured neutral there: README). POMCP keeps the UCB constant and depth of `sm2p bench abt` on RockSample.
 @dataclass(frozen=True)
 class ProblemSpec:
     name: str                 # the --problem value
