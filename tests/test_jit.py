@@ -160,3 +160,18 @@ def test_a_finished_warm_up_is_marked_per_checkout(tmp_path, monkeypatch):
     assert jit.kernels_warm()
     monkeypatch.setattr(jit, "ROOT", tmp_path / "another-clone")   # same sources elsewhere: numba recompiles
     assert not jit.kernels_warm()
+
+
+def test_a_parameter_records_layout_is_part_of_the_compiled_signature():
+    """README, "Layout": kernels read numpy records, and numba types a record by its fields and
+    offsets, so a kernel compiled for one layout is never run on another (nor loaded from the cache)."""
+    import numba
+
+    from planners.heli.config import STEERING_DTYPE
+    from planners.heli.kernels import STEP_PARAMS_DTYPE
+
+    for dtype in (STEERING_DTYPE, STEP_PARAMS_DTYPE):
+        names = list(dtype.names)
+        swapped = np.dtype([(n, np.float64) for n in [names[1], names[0], *names[2:]]])
+        assert numba.typeof(np.zeros(1, dtype)[0]) != numba.typeof(np.zeros(1, swapped)[0])
+        assert numba.typeof(np.zeros(1, dtype)[0]) == numba.typeof(np.zeros(1, dtype)[0])

@@ -117,3 +117,30 @@ def test_the_composer_is_the_only_module_that_names_every_layer():
 ])
 def test_the_checker_catches_a_broken_rule(module, source, expected):
     assert len(violations(module, source)) == expected
+
+
+
+def long_functions(source: str, limit: int = 80) -> list[tuple[str, int]]:
+    """(name, lines) of every function longer than `limit` lines, its decorators and docstring included."""
+    out = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            first = min([node.lineno] + [d.lineno for d in node.decorator_list])
+            if node.end_lineno - first + 1 > limit:
+                out.append((node.name, node.end_lineno - first + 1))
+    return out
+
+
+def test_no_function_is_longer_than_80_lines():
+    """The README's "no function is over 80 lines" (Layout)."""
+    found = [(module, *f) for module, path in modules() for f in long_functions(path.read_text(encoding="utf-8"))]
+    assert found == []
+
+
+def test_the_length_rule_counts_decorators_docstrings_and_nested_functions():
+    body = "\n".join(f"    x{i} = {i}" for i in range(77))
+    source = f"@njit\ndef f():\n    \"\"\"doc\"\"\"\n{body}\n\n\ndef g():\n    def h():\n{body.replace('    ', '        ')}\n"
+    # f: decorator + def + docstring + 77 = 80 lines (allowed); h: def + 77 = 78; g: 79.
+    assert long_functions(source) == []
+    assert long_functions(source, limit=79) == [("f", 80)]
+    assert long_functions(source + "        y = 1\n        z = 2\n", limit=79) == [("f", 80), ("g", 81), ("h", 80)]
