@@ -226,6 +226,40 @@ def test_the_victim_choice_is_read_from_a_policy_that_knows_the_announced_victim
         guide.close()
 
 
+def test_a_victim_announced_after_the_guide_was_built_is_chosen_by_its_index():
+    """The companion's world starts with the victims uploaded so far and grows as mission control
+    announces more (companion/mission_updates.py), under the names the upload gives them. A victim
+    the guide had not seen when it was built, once the policy chooses it, is named by its index:
+    it raised KeyError, so every step toward it was a planner fault advised from the fallback."""
+    from dataclasses import replace
+
+    w3 = load_world("3")
+    s, h = w3.start_state[:3], w3.hospital
+    v2, v3 = w3.victims
+    pts = np.array([
+        [s[0], s[1], s[2]],
+        [v2.north, v2.east, w3.terrain.surface(v2.north, v2.east) + 150.0],
+        [v3.north, v3.east, w3.terrain.surface(v3.north, v3.east) + 150.0],
+        [h.north, h.east, h.elevation + 150.0],
+    ])
+    roadmap = Roadmap(pts, np.array([[0, 1], [1, 2], [2, 3]]), np.zeros(4, dtype=np.int8),
+                      ("start", "hospital", v2.name, v3.name), np.array([0, 3, 1, 2]),
+                      DenseGraph(np.zeros((0, 3)), np.zeros((0, 2), dtype=np.int64)), RoadmapConfig(), {})
+    world = replace(w3, victims=(v2,))
+    guide = RoadmapGuide(world, roadmap, MissionStatus(capacity=1, known={0}))
+    try:
+        # Victim #2 attempted (nothing found), then Victim #3 called in under the upload's name.
+        guide.status.attempted.add(0)
+        world.victims = (v2, replace(v3, name="Victim #3 (item 1)"))
+        guide.status.known.add(1)
+        at_v2 = np.repeat(np.array([[*pts[1], 0.0, 0.0, 800.0, 800.0]]), 20, axis=0)
+        guide.on_victim(1, at_v2)
+        action = guide.mission_action(at_v2)
+        assert action.victim == 1 and action.detail["victim_chosen"] == 1
+    finally:
+        guide.close()
+
+
 def test_the_route_objective_is_kept_only_for_the_same_policy_and_state(world):
     """The last objective is reused for the same policy snapshot and state id, and equals a fresh
     reading; another state, or a newer policy, is read again."""

@@ -323,6 +323,9 @@ class RoadmapGuide:
         from planners.roadmap.mission import mission_victim
 
         v = mission_victim(self.roadmap, self.world, self.world.victims[victim])
+        # The companion's world grows as mission control announces victims: a name the guide has
+        # not seen must map to its index before a policy that chooses it is read.
+        self._index_of[v.victim_id] = int(victim)
         self.victims_version = self.worker.add_victim(v, self.mission_state(particles))
 
     def on_pickup(self, victim: int, particles: np.ndarray) -> None:
