@@ -27,6 +27,7 @@ from companion.fault_injection import ENV as WORKER_FAULT_ENV
 from companion.fault_matrix import matrix
 from scenarios.machine import load_1min, machine_info
 from companion.fault_measure import TlogFollower, epochs, max_gap, said, summary_ok
+from scenarios.cli_types import output_dir
 from scenarios.errors import UserError
 from companion.mavlink.mission_protocol import MISSION, RALLY, PlanUploader
 from companion.mavlink.plan_items import rally_items, victim_items, victim_number
@@ -222,11 +223,7 @@ def main_bench_faults(args) -> int:
     from scenarios.world import load_world
 
     check_args(args)
-    out_dir = Path(args.out_dir)
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UserError(f"--out-dir {out_dir}: cannot create ({exc.strerror})") from None
+    out_dir = output_dir("--out-dir", args.out_dir)
     world = load_world(args.scenario)
     t0, load0 = time.perf_counter(), load_1min()
     bench = Bench(args, world, out_dir)

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import secrets
 import signal
 import subprocess
@@ -19,20 +18,14 @@ import sys
 import time
 from pathlib import Path
 
-from scenarios.cli_types import positive_float, positive_int, rate
+from scenarios.cli_types import output_dir, positive_float, positive_int, rate
 from planners.heli.guide_args import add_guide_args, guide_options
 from scenarios.errors import UserError
 from companion.mavlink.signing import SIGNING_ENV, add_signing_argument, key_from_args, load_key
 
 def _check_common(args) -> None:
     """The output directory; the scenario and terrain files are checked by their loaders."""
-    out = Path(args.out_dir)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UserError(f"--out-dir {out}: cannot create ({exc.strerror})") from None
-    if not os.access(out, os.W_OK):
-        raise UserError(f"--out-dir {out}: not writable")
+    output_dir("--out-dir", args.out_dir)
 
 
 def _copilot_config(args, lockstep: bool, world=None, worker_faults=None):

@@ -307,7 +307,8 @@ class Copilot:
             self._recover_belief(exc, obs)
         else:
             self._warn(f"planner fault at k{k}: {type(exc).__name__}", MAV_SEVERITY_CRITICAL)
-        self.stats.warnings.append(traceback.format_exc(limit=4))
+        # Six frames: an upload's fault is two calls deeper (copilot -> mission_updates) than a plan's.
+        self.stats.warnings.append(traceback.format_exc(limit=6))
         return self._fallback(obs)
 
     def _recover_belief(self, exc: PlannerThreadError, obs: Observation) -> None:
@@ -451,9 +452,8 @@ class Copilot:
 
     # ----- mission updates (mission_updates.py) ---------------------------------------------------
     def _apply_updates(self) -> tuple[list, bool]:
-        applied = self.mission.apply(self.agent, self.belief, self._rebuild_agent)
-        if applied.new_victim_list:
-            self.record.new_victim_list()
+        applied = self.mission.apply(self.agent, self.belief, self._rebuild_agent,
+                                     on_victim_list=self.record.new_victim_list)
         if applied.changed:
             self.stats.replans += 1
         self.replanning = applied.changed

@@ -220,10 +220,6 @@ class CompanionLink:
         for msg in self._statustexts(severity, text):
             self.post(msg)
 
-    def _statustext_now(self, severity: int, text: str) -> None:
-        """As statustext, from the link thread itself."""
-        self.status_texts.send_now(severity, text)
-
     def _statustexts(self, severity: int, text: str) -> list:
         return self.status_texts.encode(severity, text)
 

@@ -66,9 +66,12 @@ class MissionUpdates:
         self.status.known = set(range(len(self.world.victims)))
 
     # ----- at the step --------------------------------------------------------------------------
-    def apply(self, agent, belief, rebuild_agent: Callable[[], object]) -> AppliedUpdates:
+    def apply(self, agent, belief, rebuild_agent: Callable[[], object],
+              on_victim_list: Callable[[], None] = lambda: None) -> AppliedUpdates:
         """Every pending upload in the order it came; `agent` and `belief` may be None (the first
-        step). The guide learns each change from the particles (the start state without a belief)."""
+        step). The guide learns each change from the particles (the start state without a belief).
+        `on_victim_list` is called as a victim list is met, before it is applied: the uploads are
+        taken off the queue first, so a later one that raises must not lose it."""
         updates, self.pending = self.pending, []
         zones_added: list = []
         changed = victim_list = False
@@ -76,6 +79,7 @@ class MissionUpdates:
         for u in updates:
             if u.kind == "victims":
                 victim_list = True
+                on_victim_list()
                 grew, agent = self._set_victims(u.victims, particles, agent, rebuild_agent)
                 changed |= grew
                 self.victim_seqs = {(v.lat, v.lon): seq for v, seq in zip(u.victims, u.victim_seqs)}

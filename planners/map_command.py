@@ -12,6 +12,7 @@ import os
 import sys
 from pathlib import Path
 
+from scenarios.cli_types import output_file
 from scenarios.errors import UserError
 from scenarios.scenario import SHIPPED
 
@@ -46,12 +47,7 @@ def _check_map_flags(args: argparse.Namespace) -> Path:
     out = Path(args.out)
     if out.suffix.lower() != ".png":
         raise UserError(f"--out {args.out}: the picture is written as PNG: the file name must end in .png")
-    if not out.parent.is_dir():
-        raise UserError(f"--out {args.out}: directory {out.parent} does not exist")
-    if not os.access(out.parent, os.W_OK):
-        raise UserError(f"--out {args.out}: directory {out.parent} is not writable")
-    if out.is_dir():
-        raise UserError(f"--out {args.out}: is a directory")
+    output_file("--out", out)
     if not (0.0 < args.dpi <= MAX_DPI):
         raise UserError(f"--dpi {args.dpi:g}: must be in (0, {MAX_DPI}]")
     return out

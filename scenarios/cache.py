@@ -6,10 +6,11 @@ run never leaves a half-written entry; a corrupted entry is treated as a miss an
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from scenarios.atomic import atomic_write
 
 
 def cache_root() -> Path:
@@ -28,18 +29,8 @@ def cache_dir() -> Path:
 def save_npz_atomic(path: Path, **arrays: np.ndarray) -> None:
     """Write `arrays` to `path` as .npz through a temporary file in the same directory, synced, then
     moved into place: a reader sees the old file or the whole new one. OSError propagates."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)  # a file object, so numpy does not append ".npz" to the temporary name
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_write(path, "wb", sync=True, make_parents=True) as fh:
+        np.savez(fh, **arrays)  # a file object, so numpy does not append ".npz" to the temporary name
 
 
 def load_npz(path: Path) -> dict[str, np.ndarray] | None:

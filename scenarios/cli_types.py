@@ -3,6 +3,10 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
+from pathlib import Path
+
+from scenarios.errors import UserError
 
 
 def whole_number_at_least(low: int, text: str) -> int:
@@ -51,3 +55,28 @@ def rate(text: str) -> float:
     if not 0.0 <= value < 1.0:
         raise argparse.ArgumentTypeError(f"must be in [0, 1), got {text}")
     return value
+
+
+def output_dir(flag: str, path) -> Path:
+    """`path` as a directory the command can write into, created when missing; one line naming
+    `flag` when it cannot be created or written."""
+    out = Path(path)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"{flag} {out}: cannot create ({exc.strerror})") from None
+    if not os.access(out, os.W_OK):
+        raise UserError(f"{flag} {out}: not writable")
+    return out
+
+
+def output_file(flag: str, path) -> Path:
+    """`path` as a file the command can write: in an existing, writable directory, not a directory itself."""
+    out = Path(path)
+    if not out.parent.is_dir():
+        raise UserError(f"{flag} {out}: directory {out.parent} does not exist")
+    if out.is_dir():
+        raise UserError(f"{flag} {out}: is a directory")
+    if not os.access(out.parent, os.W_OK):
+        raise UserError(f"{flag} {out}: directory {out.parent} is not writable")
+    return out

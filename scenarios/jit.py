@@ -2,10 +2,11 @@
 `planners`, the packages that hold `@njit(cache=True)` kernels).
 
 The compiled-code cache is keyed by the sources. numba's own cache checks only the source file of the
-kernel it compiles: a kernel that inlines a function from another module (`eq2_step` of
+kernel it compiles: a kernel that inlines a function from another module (`noisy_eq2_step` of
 scenarios/helicopter.py inside planners/belief.py and planners/heli/kernels.py) or bakes in another
-module's constants (the state indices of planners/heli/config.py in steering.py) kept its stale
-machine code when that other module changed, so the SITL and the belief could fly different models.
+module's constants kept its stale machine code when that other module changed, so the SITL and the
+belief could fly different models. (The steering and model parameters are record arguments now,
+whose layout is part of the compiled signature.)
 Here NUMBA_CACHE_DIR is set -- unless the user has set it -- to `<cache>/numba/<key>`, where `<cache>`
 is `$SM2P_CACHE_DIR` (else `~/.cache/sm2p`) and `<key>` a hash of numba's and Python's versions and of
 the source of every project module that uses numba together with every project module those import,

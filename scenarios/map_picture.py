@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 import textwrap
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -34,6 +33,7 @@ from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
 
 from scenarios.obstacles import Box, Capsule, Cylinder
 from scenarios.terrain import rasterise_tin
+from scenarios.atomic import atomic_write, ordinary_file_mode
 
 # Land colours by height (m MSL): lowland green, maquis yellow-brown, rock, the highest summits pale.
 # Kept pale and unsaturated so the coloured layers on top (landing zones, contours, zones) stand out.
@@ -538,11 +538,6 @@ def _weather_notes(world) -> list[str]:
 # public API
 
 
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
 Overlay = Callable[[Axes], None]
 
 
@@ -608,13 +603,6 @@ def write_map(world, out_path: str | os.PathLike, dpi: float = 120.0, **draw_kwa
     reader never sees a half-written picture and a failure leaves the old file untouched."""
     out = Path(out_path)
     fig = draw_map(world, **draw_kwargs)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fig.savefig(fh, format="png", dpi=dpi)
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; the picture is an ordinary file
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_write(out, "wb", permissions=ordinary_file_mode()) as fh:   # an ordinary file, not 0600
+        fig.savefig(fh, format="png", dpi=dpi)
     return out

@@ -8,11 +8,11 @@ of the tlog's SIM_STATE). Exit codes of `sm2p sitl` are here too.
 from __future__ import annotations
 
 import json
-import os
 import platform
-import tempfile
 import time
 from pathlib import Path
+
+from scenarios.atomic import atomic_write
 
 EXIT_SUCCESS = 0          # the mission succeeded
 EXIT_USAGE = 2            # a bad flag, scenario file or endpoint (UserError)
@@ -26,17 +26,9 @@ def exit_code(outcome: str) -> int:
 
 
 def write_json_atomic(path: Path, data: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            json.dump(data, fh, indent=1, default=_jsonable)
-            fh.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_write(path, "w", make_parents=True) as fh:
+        json.dump(data, fh, indent=1, default=_jsonable)
+        fh.write("\n")
 
 
 def _jsonable(x):

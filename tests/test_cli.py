@@ -69,3 +69,28 @@ def test_bench_world_prints_one_json_line(capsys):
     mesh = load_world("1", terrain=default_bench_terrain()).terrain.mesh()
     assert row["lz_count"] == len(landing_zones(mesh, use_cache=False)) > 0
     assert row["lz_cache_hit"] is True
+
+
+def test_output_paths_are_checked_with_one_line_naming_the_flag(tmp_path):
+    import os
+
+    from scenarios.cli_types import output_dir, output_file
+    from scenarios.errors import UserError
+
+    made = output_dir("--out-dir", tmp_path / "a" / "b")
+    assert made.is_dir() and made == tmp_path / "a" / "b"
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(UserError, match=r"^--out-dir .*/file/sub: cannot create \("):
+        output_dir("--out-dir", tmp_path / "file" / "sub")
+    assert output_file("--out", tmp_path / "plan.jsonl") == tmp_path / "plan.jsonl"
+    with pytest.raises(UserError, match=r"^--out .*/missing/x.png: directory .*/missing does not exist$"):
+        output_file("--out", tmp_path / "missing" / "x.png")
+    with pytest.raises(UserError, match=r"^--out .*/a: is a directory$"):
+        output_file("--out", tmp_path / "a")
+    if os.geteuid() != 0:   # root writes anywhere: the permission checks cannot fail for it
+        locked = tmp_path / "locked"
+        locked.mkdir(mode=0o500)
+        with pytest.raises(UserError, match="not writable"):
+            output_dir("--out", locked)
+        with pytest.raises(UserError, match="is not writable"):
+            output_file("--out", locked / "x.png")

@@ -243,3 +243,21 @@ def test_plan_flags(landing, replanning, goal, flags):
 def test_tree_depth_counts_below_the_root():
     tree = SimpleNamespace(size=4, depth=np.array([2, 3, 5, 4, 99]), root=0)
     assert tree_depth(tree) == 3 and tree_depth(SimpleNamespace(size=0)) == 0
+
+
+def test_a_victim_list_is_recorded_even_when_a_later_upload_of_the_batch_raises():
+    """The uploads leave the queue before they are applied: a victim list met before an upload
+    that raises (here a hospital with an agent whose rebuild fails) is announced all the same, so
+    the summary's victim choice follows it (a review found the flag set only after the batch)."""
+    mission, world, status = _mission()
+    seen = []
+    mission.receive([SimpleNamespace(kind="victims", victims=[_site("one", 42.1, 9.1)], victim_seqs=[3]),
+                     SimpleNamespace(kind="hospital", hospital=_site("H", 42.0, 9.0))])
+
+    def failing_rebuild():
+        raise RuntimeError("rebuild failed")
+
+    with pytest.raises(RuntimeError, match="rebuild failed"):
+        agent = SimpleNamespace(guide=SimpleNamespace(on_victim=lambda i, particles: None))
+        mission.apply(agent, None, failing_rebuild, on_victim_list=lambda: seen.append(len(world.victims)))
+    assert seen == [0] and [v.name for v in world.victims] == ["one"] and mission.pending == []

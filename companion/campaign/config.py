@@ -17,6 +17,7 @@ import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from scenarios.cli_types import output_dir
 from scenarios.errors import UserError
 
 SCHEMA = "sm2p.campaign/1"
@@ -237,12 +238,6 @@ def plan_from_args(args) -> Plan:
     settings = Settings(via=args.via, guide=args.guide, mission_solver=args.mission_solver,
                         particles=args.particles, max_steps=args.max_steps, terrain=terrain, terrain_sha256=sha,
                         **pilot)
-    out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UserError(f"--out {out}: cannot create ({exc.strerror})") from None
-    if not os.access(out, os.W_OK):
-        raise UserError(f"--out {out}: not writable")
+    out = output_dir("--out", args.out)
     return Plan(scenarios, args.graphs, args.runs, args.seed, budgets, parse_regions(args.region), settings,
                 out.resolve(), workers=args.workers, scheduler=args.scheduler)

@@ -8,8 +8,6 @@
 """
 from __future__ import annotations
 
-import os
-import tempfile
 from collections import Counter
 from pathlib import Path
 
@@ -18,17 +16,14 @@ import numpy as np
 from companion.campaign.config import Budget
 from companion.campaign.stats import wilson
 from companion.campaign.tables import CAUSES
+from scenarios.atomic import atomic_write
 
 
 def _save(fig, path: Path, dpi: int = 110) -> Path:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp.png", dir=path.parent)
-    os.close(fd)
     try:
-        fig.savefig(tmp, dpi=dpi, format="png")
-        os.replace(tmp, path)
+        with atomic_write(path, "wb") as fh:
+            fig.savefig(fh, dpi=dpi, format="png")
     finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
         import matplotlib.pyplot as plt
 
         plt.close(fig)

@@ -119,8 +119,8 @@ def run(plan: Plan, store: RunStore, progress: bool = True, log=print) -> Outcom
         keys = {s.key for s in specs}
         ok = sum(1 for r in store.records if r.get("success") and r["key"] in keys)
         bar = _progress(len(specs), len(specs) - len(todo), progress)
-        flow = _TaskFlow(cluster.client, todo, store, out, bar, ok)
         try:
+            flow = _TaskFlow(cluster.client, todo, store, out, bar, ok)
             for fut in flow.pending:
                 if flow.handle(fut):
                     break        # every run is in: a preload pinned to a lost worker is not waited for

@@ -16,10 +16,10 @@ import fcntl
 import json
 import os
 import sys
-import tempfile
 from pathlib import Path
 
 from companion.campaign.config import SCHEMA, Settings
+from scenarios.atomic import atomic_write
 from scenarios.errors import UserError
 
 RUNS = "runs.jsonl"
@@ -29,17 +29,8 @@ LOCK = ".lock"
 
 def write_atomic(path: Path, text: str) -> None:
     """The whole file or the old one: a temporary file beside it, then rename."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_write(path, "w", sync=True) as fh:
+        fh.write(text)
 
 
 def read_runs(path: Path, repair: bool = False) -> list[dict]:

@@ -89,6 +89,7 @@ def generate(xml: Path, out: Path) -> None:
             ok = False
         if not ok or not target.exists():
             raise DialectError(f"{xml}: mavgen failed:\n{noise.getvalue()[-2000:]}")
+        # scenarios.atomic's rule, written out: this layer imports nothing else of ours.
         fd, partial = tempfile.mkstemp(dir=out.parent, prefix=out.name, suffix=".tmp")
         try:
             with os.fdopen(fd, "wb") as fh:

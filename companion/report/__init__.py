@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from companion.report.flightlog import FlightLog, read_flight_log
+from scenarios.cli_types import output_dir
 from scenarios.errors import UserError
 
 SHIPPED_BY_FILE = {"scenario1.toml": "1", "scenario2.toml": "2", "scenario3.toml": "3"}
@@ -101,11 +102,7 @@ def make_report(tlog: str | Path, out_dir: str | Path | None = None, scenario: s
         raise UserError(f"{tlog}: cannot read ({exc})") from None
     if log.packets == 0:
         raise UserError(f"{tlog}: no MAVLink packets (not a tlog?)")
-    out = Path(out_dir) if out_dir is not None else tlog.parent
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UserError(f"--out {out}: cannot create ({exc.strerror})") from None
+    out = output_dir("--out", out_dir if out_dir is not None else tlog.parent)
     outcome, summary = sidecars(tlog)
     name = scenario or resolve_scenario(log, outcome, None)
     report = Report(log, name, outcome, summary, missing=log.missing())
@@ -134,17 +131,7 @@ def make_report(tlog: str | Path, out_dir: str | Path | None = None, scenario: s
 
 
 def _save(fig, path: Path, dpi: float) -> None:
-    import os
-    import tempfile
+    from scenarios.atomic import atomic_write, ordinary_file_mode
 
-    from scenarios.map_picture import _umask
-
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fig.savefig(fh, format="png", dpi=dpi)
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_write(path, "wb", permissions=ordinary_file_mode()) as fh:
+        fig.savefig(fh, format="png", dpi=dpi)

@@ -6,11 +6,10 @@ from __future__ import annotations
 import base64
 import html
 import math
-import os
-import tempfile
 from pathlib import Path
 
 from companion.report.flightlog import SEVERITY_NAMES, action_name, outcome_line
+from scenarios.atomic import atomic_write
 
 MISSION_WORDS = {0: "none", 1: "move", 2: "pick-up", 3: "give-up"}
 STYLE = """
@@ -115,13 +114,6 @@ def render(report) -> str:
 
 def write_page(report, path: Path) -> Path:
     text = render(report)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_write(path, "w", permissions=0o644) as fh:
+        fh.write(text)
     return path

@@ -7,12 +7,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
 
 from planners.heli.guide_args import add_guide_args, guide_options
+from scenarios.cli_types import output_file
 from scenarios.errors import UserError
 
 SHIPPED = ("1", "2", "3")
@@ -62,13 +62,7 @@ def _check(args) -> Path:
         raise UserError("--perfect-information: only with --controller-only (ABT plans on the belief)")
     name = Path(args.scenario).stem if args.scenario not in SHIPPED else f"scenario{args.scenario}"
     out = Path(args.out) if args.out else Path(f"plan-{name}-seed{args.seed}.jsonl")
-    if not out.parent.is_dir():
-        raise UserError(f"--out {out}: directory {out.parent} does not exist")
-    if out.is_dir():
-        raise UserError(f"--out {out}: is a directory")
-    if not os.access(out.parent, os.W_OK):
-        raise UserError(f"--out {out}: directory {out.parent} is not writable")
-    return out
+    return output_file("--out", out)
 
 
 def run_plan(args: argparse.Namespace) -> int:

@@ -158,7 +158,9 @@ def _new_victim_bench(roadmap, graph, w3, options: MissionBenchOptions) -> tuple
     spec3 = mission_spec(roadmap, w3)
     start3 = mission_start(roadmap, w3, spec3)
     problem3, path3 = _initial_route(graph, spec3, start3)
-    newcomer = next(v for v in w3.victims if v.announced_step > 0)
+    newcomer = next((v for v in w3.victims if v.announced_step > 0), None)
+    if newcomer is None:
+        raise ValueError("sm2p bench mission: scenario 3 announces no victim mid-flight")
     victim_state = problem3.decode(state_after(problem3, path3, options.victim_announce_step * options.step_s))
     new_victim = mission_victim(roadmap, w3, newcomer)
     bench = mission_benchmark(graph, spec3, start3, no_fly_edges=np.array([path3.vertices[:2]]),
