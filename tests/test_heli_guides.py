@@ -169,6 +169,22 @@ def test_cost_to_go_counts_the_turn_back_toward_the_route(world):
     assert s_away - s_toward == pytest.approx(8.0, abs=1e-6)
 
 
+def scenario_3_chain(w3, edges) -> Roadmap:
+    """Scenario 3's start, Victim #2, Victim #3 and the hospital as a hand-made roadmap (150 m above
+    the ground), joined by `edges`."""
+    s, h = w3.start_state[:3], w3.hospital
+    v2, v3 = w3.victims
+    pts = np.array([
+        [s[0], s[1], s[2]],
+        [v2.north, v2.east, w3.terrain.surface(v2.north, v2.east) + 150.0],
+        [v3.north, v3.east, w3.terrain.surface(v3.north, v3.east) + 150.0],
+        [h.north, h.east, h.elevation + 150.0],
+    ])
+    return Roadmap(pts, np.array(edges), np.zeros(4, dtype=np.int8), ("start", "hospital", v2.name, v3.name),
+                   np.array([0, 3, 1, 2]), DenseGraph(np.zeros((0, 3)), np.zeros((0, 2), dtype=np.int64)),
+                   RoadmapConfig(), {})
+
+
 def test_the_victim_choice_is_read_from_a_policy_that_knows_the_announced_victim():
     """Scenario 3 on a hand-made chain start -> Victim #2 -> Victim #3 -> hospital, the mission planner in
     its own thread. Victim #3 is announced while the replan is held: the next mission action is still
@@ -180,17 +196,7 @@ def test_the_victim_choice_is_read_from_a_policy_that_knows_the_announced_victim
     from planners.heli.guide import reflects_victims
 
     w3 = load_world("3")
-    s, h = w3.start_state[:3], w3.hospital
-    v2, v3 = w3.victims
-    pts = np.array([
-        [s[0], s[1], s[2]],
-        [v2.north, v2.east, w3.terrain.surface(v2.north, v2.east) + 150.0],
-        [v3.north, v3.east, w3.terrain.surface(v3.north, v3.east) + 150.0],
-        [h.north, h.east, h.elevation + 150.0],
-    ])
-    roadmap = Roadmap(pts, np.array([[0, 1], [1, 2], [2, 3], [0, 2], [1, 3]]), np.zeros(4, dtype=np.int8),
-                      ("start", "hospital", v2.name, v3.name), np.array([0, 3, 1, 2]),
-                      DenseGraph(np.zeros((0, 3)), np.zeros((0, 2), dtype=np.int64)), RoadmapConfig(), {})
+    roadmap = scenario_3_chain(w3, [[0, 1], [1, 2], [2, 3], [0, 2], [1, 3]])
     guide = RoadmapGuide(w3, roadmap, MissionStatus(capacity=1, known={0}), synchronous=False)
     entered, release = threading.Event(), threading.Event()
     planner = guide.worker.planner
@@ -234,17 +240,9 @@ def test_a_victim_announced_after_the_guide_was_built_is_chosen_by_its_index():
     from dataclasses import replace
 
     w3 = load_world("3")
-    s, h = w3.start_state[:3], w3.hospital
     v2, v3 = w3.victims
-    pts = np.array([
-        [s[0], s[1], s[2]],
-        [v2.north, v2.east, w3.terrain.surface(v2.north, v2.east) + 150.0],
-        [v3.north, v3.east, w3.terrain.surface(v3.north, v3.east) + 150.0],
-        [h.north, h.east, h.elevation + 150.0],
-    ])
-    roadmap = Roadmap(pts, np.array([[0, 1], [1, 2], [2, 3]]), np.zeros(4, dtype=np.int8),
-                      ("start", "hospital", v2.name, v3.name), np.array([0, 3, 1, 2]),
-                      DenseGraph(np.zeros((0, 3)), np.zeros((0, 2), dtype=np.int64)), RoadmapConfig(), {})
+    roadmap = scenario_3_chain(w3, [[0, 1], [1, 2], [2, 3]])
+    pts = roadmap.positions
     world = replace(w3, victims=(v2,))
     guide = RoadmapGuide(world, roadmap, MissionStatus(capacity=1, known={0}))
     try:
