@@ -48,6 +48,8 @@ def test_permissions_and_parents(tmp_path):
     with atomic_write(tmp_path / "private", "w") as fh:   # mkstemp's own mode when none is asked for
         fh.write("x")
     assert stat.S_IMODE(os.stat(tmp_path / "private").st_mode) == 0o600
-    with pytest.raises(ValueError):
-        with atomic_write(tmp_path / "x", "a"):
-            pass
+    # An append cannot be atomic: refused before any temporary file exists.
+    before = sorted(p.name for p in tmp_path.iterdir())
+    with pytest.raises(ValueError, match="mode must be 'w' or 'wb'"):
+        atomic_write(tmp_path / "x", "a").__enter__()
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
