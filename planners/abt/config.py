@@ -43,6 +43,15 @@ class ABTConfig:
     # Continuous observations: radius of an observation group in normalised units
     # (o / problem.observation_scale). None = problem.observation_threshold, else 1.0.
     observation_threshold: float | None = None
+    # The root belief. 0: the states of the episodes that passed through the new root, topped up
+    # to `min_root_particles` from the parent's (TAPIR's way; cheap, but every step keeps a subset
+    # of the last step's distinct states, so a hidden part that never changes, RockSample's rocks,
+    # ends up decided by a handful of them). N > 0: the planner's own particle filter of N states
+    # (planners.pomdp.belief.SIRUpdater over the model and `observation_likelihood`), resampled
+    # only when its effective sample size is below `belief_resample_below` * N; the root's start
+    # states are N draws from it. Then the initial belief is N states, not `num_initial_particles`.
+    belief_particles: int = 0
+    belief_resample_below: float = 0.5
     # After `update`, a root with fewer particles is replenished from the parent's particles.
     min_root_particles: int = 100
     replenish_batch: int = 1000
@@ -57,6 +66,8 @@ class ABTConfig:
             raise ValueError("exploration must be >= 0")
         if self.max_depth < 1 or self.episodes_per_batch < 1 or self.rollouts_per_leaf < 1:
             raise ValueError("max_depth, episodes_per_batch and rollouts_per_leaf must be >= 1")
+        if self.belief_particles < 0 or not 0.0 <= self.belief_resample_below <= 1.0:
+            raise ValueError("belief_particles must be >= 0 and belief_resample_below in [0, 1]")
         if self.replenish_max_attempts < 0 or self.replenish_batch < 1:
             raise ValueError("replenish_batch must be >= 1 and replenish_max_attempts >= 0")
 

@@ -13,7 +13,7 @@ an entry's position in its episode is its depth below the root.
 from __future__ import annotations
 
 import time
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -23,8 +23,18 @@ from planners.abt.kernels import backup_max, backup_returns, record_step, ucb_se
 from planners.abt.observation_index import DiscreteObservationIndex, GridObservationIndex
 from planners.abt.stats import ABTStats, ImproveReport, RepairReport, UpdateReport
 from planners.abt.tree import BeliefTree
+from planners.pomdp.belief import ParticleBelief, SIRUpdater
 from planners.pomdp.problem import has_hook, observation_scale
 from planners.pomdp.rollout import rollout_values
+
+
+class _RootBelief(NamedTuple):
+    states: np.ndarray
+    terminal: np.ndarray
+    from_tree: int = 0
+    from_filter: int = 0
+    replenished: int = 0
+    attempts: int = 0
 
 
 class ABTPlanner:
@@ -49,8 +59,10 @@ class ABTPlanner:
         self._leaf_mode = self._resolve_leaf_mode()
         # The problem's compiled tree descent (same rule as `_descend`), for continuous observations.
         self._fused_descent = has_hook(problem, "fused_descent") and not problem.observation_is_discrete
+        self._filter = self._new_filter()
         if root_particles is None:
-            root_particles = problem.sample_initial_states(num_initial_particles, self.rng)
+            n = self.config.belief_particles or num_initial_particles
+            root_particles = problem.sample_initial_states(n, self.rng)
         self.reset_root(root_particles)
 
     # ----- construction ----------------------------------------------------------------------
@@ -75,6 +87,14 @@ class ABTPlanner:
             raise ValueError(f"leaf_value={mode!r} needs problem.{hook}")
         return mode
 
+    def _new_filter(self) -> SIRUpdater | None:
+        n = self.config.belief_particles
+        if n == 0:
+            return None
+        if not has_hook(self.problem, "observation_likelihood"):
+            raise ValueError("belief_particles > 0 needs problem.observation_likelihood")
+        return SIRUpdater(self.problem, n, self.config.belief_resample_below)
+
     def _new_index(self):
         if self.problem.observation_is_discrete:
             return DiscreteObservationIndex(self.problem.observation_dim)
@@ -84,8 +104,15 @@ class ABTPlanner:
         return GridObservationIndex(observation_scale(self.problem), threshold)
 
     def reset_root(self, particles: np.ndarray, terminal: np.ndarray | None = None) -> None:
-        """Discard the tree and plan from `particles` (e.g. an external particle filter's belief)."""
+        """Discard the tree and plan from `particles` (e.g. an external particle filter's belief);
+        with `belief_particles`, the planner's filter restarts from them too."""
         particles = np.ascontiguousarray(particles, dtype=np.float64).reshape(-1, self.problem.state_dim)
+        if self._filter is not None:
+            self._belief = ParticleBelief(particles, np.zeros(particles.shape[0], bool) if terminal is None
+                                          else np.asarray(terminal, bool))
+        self._new_tree(particles, terminal)
+
+    def _new_tree(self, particles: np.ndarray, terminal: np.ndarray | None) -> None:
         slots = self.config.hypothesis_slots if self._leaf_mode == "hypothesis" else 0
         self.tree = BeliefTree(self.problem.num_actions, self.problem.observation_dim,
                                particle_slots=slots, state_dim=self.problem.state_dim,
@@ -110,7 +137,7 @@ class ABTPlanner:
 
     def rebuild(self) -> None:
         """Throw the tree away but keep the root belief (the fallback of `apply_change`)."""
-        self.reset_root(self._root_states, self._root_terminal)
+        self._new_tree(self._root_states, self._root_terminal)
         self.stats.rebuilds += 1
 
     # ----- queries ---------------------------------------------------------------------------
@@ -331,25 +358,20 @@ class ABTPlanner:
         obs = np.asarray(observation, dtype=np.float64).reshape(-1)
         tree, store = self.tree, self.store
         old_root = tree.root
-        parent_states = self._start_states
         child = self.index.find(tree, old_root, int(action), obs)
         entries = store.live_entries_at(child) if child >= 0 else np.zeros(0, dtype=np.int64)
-        states, terminal = store.state[entries], store.terminal[entries]
-        usable = int(np.count_nonzero(~terminal))
-        need = self.config.min_root_particles - usable
-        new_states, new_terminal, attempts = self._replenish(parent_states, int(action), obs, need)
+        nxt = self._next_root_belief(store.state[entries], store.terminal[entries], int(action), obs)
         if child < 0:
             child = int(self.index.find_or_add(tree, np.array([old_root]), np.array([int(action)]),
                                                obs.reshape(1, -1))[0])
         store.cut_before(entries)
         tree.root = child
-        self._set_root_belief(np.concatenate([states, new_states]), np.concatenate([terminal, new_terminal]))
+        self._set_root_belief(nxt.states, nxt.terminal)
         self.stats.updates += 1
         report = UpdateReport(found_child=entries.shape[0] > 0, episodes_kept=int(entries.shape[0]),
-                              particles_from_tree=int(entries.shape[0]),
-                              particles_replenished=int(new_states.shape[0]),
-                              replenish_attempts=attempts,
-                              deprived=self._start_states.shape[0] == 0, used_fallback=False)
+                              particles_from_tree=nxt.from_tree, particles_replenished=nxt.replenished,
+                              replenish_attempts=nxt.attempts, deprived=self._start_states.shape[0] == 0,
+                              used_fallback=False, particles_from_filter=nxt.from_filter)
         if report.deprived:
             self.stats.deprivations += 1
             if fallback_particles is not None and len(fallback_particles):
@@ -358,6 +380,27 @@ class ABTPlanner:
         else:
             self._maybe_compact()
         return report
+
+    def _next_root_belief(self, states: np.ndarray, terminal: np.ndarray, action: int,
+                          obs: np.ndarray) -> "_RootBelief":
+        """The new root's start states: drawn from the planner's filter when it has one and some
+        particle explains the observation, else the tree's (`states`: those of the episodes
+        through the new root) topped up from the old root's."""
+        if self._filter is not None:
+            self._filter.problem = self.problem  # apply_change may have replaced the model
+            belief = self._filter.update(self._belief, action, obs, self.rng)
+            if not belief.deprived:
+                self._belief = belief
+                drawn, drawn_terminal = belief.draw(self.config.belief_particles, self.rng)
+                return _RootBelief(drawn, drawn_terminal, from_filter=drawn.shape[0])
+        need = self.config.min_root_particles - int(np.count_nonzero(~terminal))
+        new_states, new_terminal, attempts = self._replenish(self._start_states, action, obs, need)
+        out = _RootBelief(np.concatenate([states, new_states]), np.concatenate([terminal, new_terminal]),
+                          from_tree=states.shape[0], replenished=new_states.shape[0], attempts=attempts)
+        if self._filter is not None and out.states.shape[0]:
+            # No filter particle explains the observation: the filter restarts from the tree's.
+            self._belief = ParticleBelief(out.states, out.terminal)
+        return out
 
     def _replenish(self, parent_states: np.ndarray, action: int, obs: np.ndarray,
                    need: int) -> tuple[np.ndarray, np.ndarray, int]:

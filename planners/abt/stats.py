@@ -31,6 +31,7 @@ class UpdateReport:
     replenish_attempts: int
     deprived: bool              # no usable particle: call reset_root() with an external belief
     used_fallback: bool         # fallback particles were used because of deprivation
+    particles_from_filter: int = 0  # root states drawn from the planner's own filter (belief_particles)
 
 
 @dataclass
