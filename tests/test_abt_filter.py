@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from planners.abt import ABTConfig, ABTPlanner, Budget
-from planners.benchmarks.rocksample import RockSample
+from planners.benchmarks.rocksample import RockSample, RockSampleChange
 from planners.pomdp.belief import ParticleBelief, SIRUpdater, effective_sample_size
 
 NORTH, EAST, CHECK = 0, 1, 5
@@ -66,7 +66,7 @@ def test_weighted_filter_matches_the_exact_posterior():
     error = np.abs(marginals(belief.states, belief.normalised_weights()) - exact)
     assert np.all(error < 4 * np.sqrt(exact * (1 - exact) / ess) + 1e-3)
     # Resampled below half the particles: each resample adds its own noise, so a looser bound,
-    # still far tighter than the distance between the prior and the answer (over 0.4 on four rocks).
+    # still far tighter than the distance between the prior and the answer (over 0.4 on five rocks).
     runs = [run_filter(problem, 20_000, 0.5, seed=seed) for seed in (0, 1)]
     for resampled, flags in runs:
         assert any(flags)
@@ -100,7 +100,7 @@ def test_resampling_every_step_loses_the_masks_that_the_weights_keep():
     # The drift the weights avoid: rock 3 checked from six cells away (right with p = 0.91), the
     # answers alternating, so the exact posterior is the prior again after every second check.
     # Resampled after each check, 600 particles over 256 masks keep a fraction of their masks;
-    # with the weights carried (the effective size never falls below 0.6 N), every particle stays.
+    # with the weights carried (the effective size about 0.6 N, well above 0.5 N), every particle stays.
     problem = RockSample()
     script = [(CHECK + 3, GOOD), (CHECK + 3, BAD)] * 30
 
@@ -150,12 +150,19 @@ def test_abt_root_belief_follows_the_exact_posterior_with_its_own_filter():
 
 def test_rebuild_keeps_the_filter_and_reset_root_restarts_it():
     problem = RockSample()
-    planner = _filtered_planner(problem, n=2_000)
-    planner.improve(Budget(episodes=100))
-    planner.update(CHECK + 0, np.array([GOOD]))
+    planner, twin = _filtered_planner(problem, n=2_000), _filtered_planner(problem, n=2_000)
+    for p in (planner, twin):
+        p.improve(Budget(episodes=100))
+        p.update(CHECK + 0, np.array([GOOD]))  # effective size about 0.56 N: the weights are carried
+    assert planner._belief.weights is not None
     kept = planner.root_particles.copy()
     planner.rebuild()
     assert np.array_equal(planner.root_particles, kept) and planner.num_episodes == 0
+    # The rebuilt planner's next root comes from the same weighted filter as its twin's: had the
+    # rebuild restarted the filter from the drawn states, the draws would differ.
+    for p in (planner, twin):
+        p.update(EAST, np.array([NONE]))
+    assert np.array_equal(planner.root_particles, twin.root_particles)
     # An external belief with every rock bad: the filter starts from it, so the next root does too.
     all_bad = problem.sample_initial_states(500, np.random.default_rng(1))
     all_bad[:, 2] = 0
@@ -165,6 +172,19 @@ def test_rebuild_keeps_the_filter_and_reset_root_restarts_it():
     assert planner.num_root_particles == 2_000 and np.all(planner.root_particles[:, 2] == 0)
 
 
+def test_added_root_particles_join_the_filter():
+    problem = RockSample()
+    planner = _filtered_planner(problem, n=2_000)
+    all_bad = problem.sample_initial_states(2_000, np.random.default_rng(1))
+    all_bad[:, 2] = 0
+    planner.add_root_particles(all_bad)
+    planner.improve(Budget(episodes=100))
+    planner.update(EAST, np.array([NONE]))
+    # Half the filter's weight is now on the added states (plus the prior's own 1/256 of mask 0).
+    share = np.mean(planner.root_particles[:, 2] == 0)
+    assert abs(share - (0.5 + 0.5 / 256)) < 0.05
+
+
 def test_an_impossible_observation_falls_back_to_the_tree_and_reports_deprivation():
     problem = RockSample()
     planner = _filtered_planner(problem, n=2_000)
@@ -172,10 +192,29 @@ def test_an_impossible_observation_falls_back_to_the_tree_and_reports_deprivatio
     report = planner.update(CHECK + 0, np.array([NONE]))  # a check never answers "none"
     assert report.deprived and report.particles_from_filter == 0
     assert planner.num_root_particles == 0
+    # Without a reset it stays deprived: the filter does not go on from the belief before that step.
+    report = planner.update(EAST, np.array([NONE]))
+    assert report.deprived and report.particles_from_filter == 0
     fallback = problem.sample_initial_states(300, np.random.default_rng(2))
     planner.reset_root(fallback)
     report = planner.update(EAST, np.array([NONE]))
     assert not report.deprived and report.particles_from_filter == 2_000
+
+
+def test_a_filter_with_no_live_particle_restarts_from_the_trees_states():
+    problem = RockSample()
+    planner = _filtered_planner(problem, n=2_000)
+    planner.improve(Budget(episodes=300))
+    exited = problem.sample_initial_states(50, np.random.default_rng(3))
+    exited[:, 0] = problem.size  # every filter particle has left the grid: none can explain a step
+    planner._belief = ParticleBelief(exited, np.ones(50, bool))
+    report = planner.update(EAST, np.array([NONE]))
+    assert not report.deprived and report.particles_from_filter == 0
+    assert report.particles_from_tree + report.particles_replenished == planner.num_root_particles > 0
+    tree_states = planner.root_particles.copy()
+    report = planner.update(NORTH, np.array([NONE]))
+    assert report.particles_from_filter == 2_000
+    assert set(np.unique(planner.root_particles[:, 2])) <= set(np.unique(tree_states[:, 2]))
 
 
 def test_filter_settings_are_validated():
@@ -191,4 +230,7 @@ def test_filter_settings_are_validated():
 
     with pytest.raises(ValueError, match="observation_likelihood"):
         ABTPlanner(NoLikelihood(), ABTConfig(belief_particles=10), rng=np.random.default_rng(0))
+    planner = ABTPlanner(RockSample(), ABTConfig(belief_particles=10), rng=np.random.default_rng(0))
+    with pytest.raises(ValueError, match="observation_likelihood"):
+        planner.apply_change(RockSampleChange(((1, 3),)), problem=NoLikelihood())
     assert np.array_equal(ParticleBelief(np.zeros((4, 3)), np.zeros(4, bool)).normalised_weights(), np.full(4, 0.25))

@@ -48,7 +48,8 @@ class ABTConfig:
     # of the last step's distinct states, so a hidden part that never changes, RockSample's rocks,
     # ends up decided by a handful of them). N > 0: the planner's own particle filter of N states
     # (planners.pomdp.belief.SIRUpdater over the model and `observation_likelihood`), resampled
-    # only when its effective sample size is below `belief_resample_below` * N; the root's start
+    # (to N) only when its effective sample size is below `belief_resample_below` times its
+    # number of live particles; the root's start
     # states are N draws from it. Then the initial belief is N states, not `num_initial_particles`.
     belief_particles: int = 0
     belief_resample_below: float = 0.5

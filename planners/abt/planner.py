@@ -107,9 +107,9 @@ class ABTPlanner:
         """Discard the tree and plan from `particles` (e.g. an external particle filter's belief);
         with `belief_particles`, the planner's filter restarts from them too."""
         particles = np.ascontiguousarray(particles, dtype=np.float64).reshape(-1, self.problem.state_dim)
+        terminal = np.zeros(particles.shape[0], bool) if terminal is None else np.asarray(terminal, bool)
         if self._filter is not None:
-            self._belief = ParticleBelief(particles, np.zeros(particles.shape[0], bool) if terminal is None
-                                          else np.asarray(terminal, bool))
+            self._belief = ParticleBelief(particles, terminal)
         self._new_tree(particles, terminal)
 
     def _new_tree(self, particles: np.ndarray, terminal: np.ndarray | None) -> None:
@@ -122,9 +122,15 @@ class ABTPlanner:
         self._set_root_belief(particles, terminal)
 
     def add_root_particles(self, particles: np.ndarray, terminal: np.ndarray | None = None) -> None:
-        """Add states to the root belief (start states of future episodes), keeping the tree."""
+        """Add states to the root belief (start states of future episodes), keeping the tree; with
+        `belief_particles`, they join the filter too, each weighted as its average particle."""
         particles = np.asarray(particles, dtype=np.float64).reshape(-1, self.problem.state_dim)
         term = np.zeros(particles.shape[0], bool) if terminal is None else np.asarray(terminal, bool)
+        if self._filter is not None:
+            old = self._belief
+            weights = np.concatenate([old.normalised_weights() * old.states.shape[0], np.ones(particles.shape[0])])
+            self._belief = ParticleBelief(np.concatenate([old.states, particles]),
+                                          np.concatenate([old.terminal, term]), weights=weights / weights.sum())
         self._set_root_belief(np.concatenate([self._root_states, particles]),
                               np.concatenate([self._root_terminal, term]))
 
@@ -382,12 +388,11 @@ class ABTPlanner:
         return report
 
     def _next_root_belief(self, states: np.ndarray, terminal: np.ndarray, action: int,
-                          obs: np.ndarray) -> "_RootBelief":
+                          obs: np.ndarray) -> _RootBelief:
         """The new root's start states: drawn from the planner's filter when it has one and some
         particle explains the observation, else the tree's (`states`: those of the episodes
         through the new root) topped up from the old root's."""
         if self._filter is not None:
-            self._filter.problem = self.problem  # apply_change may have replaced the model
             belief = self._filter.update(self._belief, action, obs, self.rng)
             if not belief.deprived:
                 self._belief = belief
@@ -397,8 +402,9 @@ class ABTPlanner:
         new_states, new_terminal, attempts = self._replenish(self._start_states, action, obs, need)
         out = _RootBelief(np.concatenate([states, new_states]), np.concatenate([terminal, new_terminal]),
                           from_tree=states.shape[0], replenished=new_states.shape[0], attempts=attempts)
-        if self._filter is not None and out.states.shape[0]:
-            # No filter particle explains the observation: the filter restarts from the tree's.
+        if self._filter is not None:
+            # No filter particle explains the observation: the filter restarts from the tree's
+            # states (none when the tree has none either: then it stays deprived until reset_root).
             self._belief = ParticleBelief(out.states, out.terminal)
         return out
 
@@ -462,5 +468,9 @@ class ABTPlanner:
         from planners.abt.repair import repair_episodes
 
         if problem is not None:
+            if self._filter is not None:
+                if not has_hook(problem, "observation_likelihood"):
+                    raise ValueError("belief_particles > 0 needs problem.observation_likelihood")
+                self._filter.problem = problem
             self.problem = problem
         return repair_episodes(self, change)

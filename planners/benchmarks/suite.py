@@ -23,7 +23,10 @@ class PublishedFigure:
 # the "hypothesis" leaf (4 a leaf) over "mdp", UCB 10 over 4. Episodes a batch (episodes descend
 # together, Python's cost paid once a depth): 128 on RockSample(7,8) and 64 on Tag, 2.5 and 1.4 times
 # the episodes a second of 32 and neutral on the return within 50 runs (README, "Results on a quiet
-# machine"); RockSample(11,11) keeps 32 (128 measured neutral there: README). POMCP keeps the UCB constant and depth of `sm2p bench abt` on RockSample.
+# machine"); RockSample(11,11) keeps 32 (128 measured neutral there: README), and plans from ABT's own
+# filter of 32,768 particles (16 a rock mask at the start; the tree's own belief kept a handful of masks
+# and sampled rocks it had never checked as if they were good) with UCB 2 (README, "RockSample(11,11)
+# with ABT's own belief"). POMCP keeps the UCB constant and depth of `sm2p bench abt` on RockSample.
 @dataclass(frozen=True)
 class ProblemSpec:
     name: str                 # the --problem value
@@ -68,7 +71,7 @@ PROBLEMS: dict[str, ProblemSpec] = {
                    PublishedFigure("SARSOP (offline)", 21.39, YE))),
     "rocksample-11-11": ProblemSpec(
         "rocksample-11-11", "RockSample(11,11)", _rocksample_11_11,
-        ABTConfig(exploration=4.0, max_depth=80, leaf_value="mdp"),
+        ABTConfig(exploration=2.0, max_depth=80, leaf_value="mdp", belief_particles=32_768),
         exploration=4.0, max_depth=80, particles=1000, target=21.0,
         published=(PublishedFigure("POMCP", 20.01, SILVER), PublishedFigure("R-DESPOT", 21.8, YE, True))),
     "tag": ProblemSpec(

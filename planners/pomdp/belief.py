@@ -22,11 +22,11 @@ class ParticleBelief:
     states: np.ndarray      # float64 [N, state_dim]
     terminal: np.ndarray    # bool [N]
     deprived: bool = False  # the last observation had zero likelihood under every particle
-    weights: np.ndarray | None = None  # float64 [N], summing to 1; None = equal weights
+    weights: np.ndarray | None = None  # float64 [N], relative; None = equal weights
 
     def normalised_weights(self) -> np.ndarray:
         n = self.states.shape[0]
-        return np.full(n, 1.0 / n) if self.weights is None else self.weights
+        return np.full(n, 1.0 / n) if self.weights is None else self.weights / self.weights.sum()
 
     def draw(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """n equally weighted (states, terminal) rows: the particles themselves when their weights
