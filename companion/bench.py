@@ -114,12 +114,34 @@ def _flood_figures(lat: dict, sent: dict, flood: dict, decision_ms: dict) -> tup
             "lateness_ms_median": round(base, 1)}, outside
 
 
+def _warm_up(args, out_dir: str) -> tuple[float, str | None]:
+    """A one-step lockstep flight of the same scenario and terrain before the timed one, so that the
+    kernels are compiled and the roadmap and landing zones cached: in a real-time flight the companion
+    prepares them while the SITL already flies, and on a cold cache (any edit of a kernel's sources is
+    one) that took the whole of a 40-step flight, which then measured no advice at all.
+    (seconds, its exit code, its stderr)."""
+    t0 = time.perf_counter()
+    cmd = [sys.executable, "-m", "companion.cli", "fly", "--scenario", args.scenario, "--max-steps", "1",
+           "--episodes", "64", "--no-map", "--no-report", "--quiet", "--out-dir", out_dir, "--run-name", "warm-up",
+           *_terrain_args(args)]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    return time.perf_counter() - t0, proc.returncode, proc.stderr
+
+
+def _terrain_args(args) -> list[str]:
+    return ["--terrain", args.terrain] if args.terrain else []
+
+
 def main_bench(args) -> int:
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
+        warm_up_s, code, stderr = _warm_up(args, str(Path(tmp) / "warm-up"))
+        if code not in (0, 3):        # 3: the mission failed, which a one-step flight always does
+            print(stderr.rstrip(), file=sys.stderr)
+            return 2 if code == 2 else 1   # 2: a user error (a bad --terrain), already one line
         cmd = [sys.executable, "-m", "companion.cli", "fly", "--scenario", args.scenario, "--realtime",
                f"{args.speedup:g}", "--budget", f"{args.budget:g}", "--max-steps", str(args.steps), "--no-map",
-               "--quiet", "--out-dir", tmp, "--run-name", "bench"]
+               "--quiet", "--out-dir", tmp, "--run-name", "bench", *_terrain_args(args)]
         code, stdout, stderr, flood = _fly_with_flood(cmd, args)
         if code not in (0, 3):
             print(stderr, file=sys.stderr)
@@ -134,7 +156,8 @@ def main_bench(args) -> int:
     window_ms = 5000.0 / args.speedup
     print(json.dumps({
         "bench": "companion", "machine": machine_info(), "load_1min": load_1min(),
-        "scenario": args.scenario, "speedup": args.speedup, "step_window_ms": window_ms, "budget_s": args.budget,
+        "scenario": args.scenario, "terrain": args.terrain or "the scenario's ($SM2P_TERRAIN if set)",
+        "warm_up_s": round(warm_up_s, 1), "speedup": args.speedup, "step_window_ms": window_ms, "budget_s": args.budget,
         "steps": outcome.get("steps"), "advised_steps": outcome["pilot"]["with_advice"],
         "advice_latency_ms_median": round(float(np.median(values)), 1),
         "advice_latency_ms_p90": round(float(np.percentile(values, 90)), 1),

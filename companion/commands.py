@@ -365,6 +365,7 @@ def _register_benches(bench) -> None:
                    help="the SITL's pace, simulated seconds per wall second (default 5: a 1 s step window)")
     b.add_argument("--budget", type=positive_float, default=0.4, help="planning seconds per step (default 0.4)")
     b.add_argument("--steps", type=positive_int, default=60, help="steps to fly (default 60)")
+    b.add_argument("--terrain", help="terrain file (default: $SM2P_TERRAIN, else the scenario's)")
     b.add_argument("--flood-at", type=positive_int, default=20, metavar="K",
                    help="the flood starts at step K (default 20)")
     b.add_argument("--flood-rate", type=float, default=10_000.0, metavar="R",

@@ -229,6 +229,7 @@ def test_bench_companion_prints_one_json_line():
     assert len(lines) == 1
     row = json.loads(lines[0])
     assert row["bench"] == "companion" and row["steps"] == 12 and row["advised_steps"] >= 11
+    assert row["warm_up_s"] > 0  # the one-step lockstep flight before the timed one
     assert 0 < row["advice_latency_ms_median"] <= row["advice_latency_ms_p99"] <= row["advice_latency_ms_max"]
     assert row["flood_frames_sent"] >= 0.9 * 10_000 * 3 and 2 <= row["flood_steps"] <= 4
     # The worst flood step's lateness: its latency less its decision planning, less the quiet steps' median
