@@ -114,7 +114,7 @@ def _flood_figures(lat: dict, sent: dict, flood: dict, decision_ms: dict) -> tup
             "lateness_ms_median": round(base, 1)}, outside
 
 
-def _warm_up(args, out_dir: str) -> tuple[float, str | None]:
+def _warm_up(args, out_dir: str) -> tuple[float, int, str]:
     """A one-step lockstep flight of the same scenario and terrain before the timed one, so that the
     kernels are compiled and the roadmap and landing zones cached: in a real-time flight the companion
     prepares them while the SITL already flies, and on a cold cache (any edit of a kernel's sources is

@@ -49,8 +49,8 @@ class ABTConfig:
     # ends up decided by a handful of them). N > 0: the planner's own particle filter of N states
     # (planners.pomdp.belief.SIRUpdater over the model and `observation_likelihood`), resampled
     # (to N) only when its effective sample size is below `belief_resample_below` times its
-    # number of live particles; the root's start
-    # states are N draws from it. Then the initial belief is N states, not `num_initial_particles`.
+    # number of live particles; the root's start states are N draws from it. Then the initial
+    # belief is N states, not `num_initial_particles`.
     belief_particles: int = 0
     belief_resample_below: float = 0.5
     # After `update`, a root with fewer particles is replenished from the parent's particles.
