@@ -96,9 +96,13 @@ def test_the_bench_prints_one_line_per_p_star_and_refuses_bad_flags():
 
 def test_the_readme_figures_of_scenario_3(small):
     """The README quotes the default bench on Victim #2's zone: p* 0.97 / 0.985 / 0.99 -> median 5 / 7 /
-    8 fixes, 77.6 / 74.3 / 72.5 % within 22 fixes, 88.0 % of the stops inside."""
+    8 fixes, 77.6 / 74.3 / 72.5 % within 22 fixes, 88.0 % of the stops inside; p* 0.9 / 0.95 -> 84.3 /
+    80.4 % within 22 fixes, 1.2 / 0.65 % of the draws landed off the zone."""
     w, zone = small
     got = landing_bound(w.model, zone, [0.97, 0.985, 0.99])
     assert [r["median_fixes"] for r in got] == [5.0, 7.0, 8.0]
     assert [round(4000 * r["landed_within"]) for r in got] == [3104, 2970, 2901]     # of 4,000 draws
     assert round(100 * got[0]["stop_inside"]) == 88
+    lax = landing_bound(w.model, zone, [0.9, 0.95])
+    assert [round(4000 * r["landed_within"]) for r in lax] == [3373, 3215]
+    assert [round(4000 * r["landings_on_a_miss"]) for r in lax] == [49, 26]
