@@ -29,27 +29,32 @@ class Hit(IntEnum):
     NO_FLY_ZONE = 3
 
 
+@njit(cache=True, fastmath=FASTMATH, inline="always")
+def terrain_clearance_one(z, n0, e0, cell, n, e, h):
+    """Distance from (n, e, h) to the tangent plane of the surface below it (sea surface at 0)."""
+    rows, cols = z.shape
+    inv = 1.0 / cell
+    fi = min(max((n - n0) * inv, 0.0), rows - 1.000001)
+    fj = min(max((e - e0) * inv, 0.0), cols - 1.000001)
+    i = int(fi)
+    j = int(fj)
+    di = fi - i
+    dj = fj - j
+    z00, z01, z10, z11 = z[i, j], z[i, j + 1], z[i + 1, j], z[i + 1, j + 1]
+    ground = (z00 * (1 - dj) + z01 * dj) * (1 - di) + (z10 * (1 - dj) + z11 * dj) * di
+    if ground <= 0.0:  # over the sea: a flat surface at 0
+        return h
+    gn = ((z10 - z00) * (1 - dj) + (z11 - z01) * dj) * inv
+    ge = ((z01 - z00) * (1 - di) + (z11 - z10) * di) * inv
+    return (h - ground) / np.sqrt(1.0 + gn * gn + ge * ge)
+
+
 @njit(cache=True, fastmath=FASTMATH)
 def terrain_clearance_kernel(z, n0, e0, cell, points):
-    """Distance from each point to the tangent plane of the surface below it (sea surface at 0)."""
-    rows, cols = z.shape
+    """terrain_clearance_one of each point [N, >=3]."""
     out = np.empty(points.shape[0])
-    inv = 1.0 / cell
     for k in range(points.shape[0]):
-        fi = min(max((points[k, 0] - n0) * inv, 0.0), rows - 1.000001)
-        fj = min(max((points[k, 1] - e0) * inv, 0.0), cols - 1.000001)
-        i = int(fi)
-        j = int(fj)
-        di = fi - i
-        dj = fj - j
-        z00, z01, z10, z11 = z[i, j], z[i, j + 1], z[i + 1, j], z[i + 1, j + 1]
-        ground = (z00 * (1 - dj) + z01 * dj) * (1 - di) + (z10 * (1 - dj) + z11 * dj) * di
-        if ground <= 0.0:  # over the sea: a flat surface at 0
-            out[k] = points[k, 2]
-            continue
-        gn = ((z10 - z00) * (1 - dj) + (z11 - z01) * dj) * inv
-        ge = ((z01 - z00) * (1 - di) + (z11 - z10) * di) * inv
-        out[k] = (points[k, 2] - ground) / np.sqrt(1.0 + gn * gn + ge * ge)
+        out[k] = terrain_clearance_one(z, n0, e0, cell, points[k, 0], points[k, 1], points[k, 2])
     return out
 
 

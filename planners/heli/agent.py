@@ -99,15 +99,22 @@ class MissionAgent:
         self._next_index: int | None = None
         self._doomed: list[bool] = []        # recent steps: did following the route's steering crash?
         self._shielded_before = 0            # advice the no-fly-zone shield changed, in planners closed
+        self._risk_adjusted_before = 0       # advice the deviation-risk rule changed, in planners closed
 
     @property
     def shield_overrides(self) -> int:
         """Advice the no-fly-zone shield changed in this mission (OnlinePlanner._shielded)."""
         return self._shielded_before + (self.planner.shield_overrides if self.planner is not None else 0)
 
+    @property
+    def risk_overrides(self) -> int:
+        """Advice the deviation-risk rule changed in this mission (OnlinePlanner._risk_adjusted)."""
+        return self._risk_adjusted_before + (self.planner.risk_overrides if self.planner is not None else 0)
+
     def _drop_planner(self) -> None:
         if self.planner is not None:
             self._shielded_before += self.planner.shield_overrides
+            self._risk_adjusted_before += self.planner.risk_overrides
             self.planner.close()
         self.planner = None
 

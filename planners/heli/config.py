@@ -80,7 +80,8 @@ class HeliPOMDPConfig:
 STEERING_DTYPE = np.dtype([(name, np.float64) for name in (
     "dt", "vmax", "accel", "climb", "turn", "radius", "cruise_clear", "final_clear", "final_radius",
     "lookahead", "sample", "heading_tol", "alt_tol", "speed_tol", "land_agl", "land_speed", "safety_clear",
-    "stop_turn", "cruise_speed", "final_floor", "final_floor_radius", "creep", "slow_hops", "zone_keep")])
+    "stop_turn", "cruise_speed", "final_floor", "final_floor_radius", "creep", "slow_hops", "zone_keep",
+    "overshoot")])
 
 
 @dataclass(frozen=True)
@@ -125,8 +126,14 @@ class SteeringParams:
     # collision sphere) from every zone on its heading, and at rest holds (decelerate: no speed noise)
     # rather than creep on the noise toward one within two creep steps.
     zone_keep_m: float = 50.0
+    # With a pilot who may deviate (HeliPOMDPConfig.pilot_deviation_prob > 0) the landing approach
+    # keeps the safety floor over the ground up to this far beyond the touchdown point on its
+    # course until it is at rest over the zone, and then descends on the spot. A brake flown as an
+    # accelerate at 20 m/s, seen a step late, carries the aircraft 300-600 m past the point before it
+    # can stop; scenario 1's zone lies on a slope that rises 100-150 m within 400-600 m beyond it.
+    deviation_overshoot_m: float = 500.0
 
-    def packed(self, vehicle: VehicleParams) -> np.void:
+    def packed(self, vehicle: VehicleParams, deviating: bool = False) -> np.void:
         p = np.zeros(1, STEERING_DTYPE)[0]
         p["dt"] = vehicle.dt_s
         p["vmax"] = vehicle.v_max
@@ -152,4 +159,5 @@ class SteeringParams:
         p["creep"] = self.creep_speed_mps
         p["slow_hops"] = self.slow_approach_hops
         p["zone_keep"] = self.zone_keep_m
+        p["overshoot"] = self.deviation_overshoot_m if deviating else 0.0
         return p

@@ -327,6 +327,8 @@ class MissionRun:
         out = [f"route read from the policy: {reads}"] if reads else []
         if self.agent.shield_overrides:
             out.append(f"advice changed by the no-fly-zone shield: {self.agent.shield_overrides}")
+        if self.agent.risk_overrides:
+            out.append(f"advice changed by the deviation-risk rule: {self.agent.risk_overrides}")
         return out
 
     def _report_fields(self, approach: ApproachClock) -> dict:

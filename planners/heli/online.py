@@ -74,6 +74,16 @@ class OnlineConfig:
     # (README, "The same shield on the advice"). None: off.
     advice_shield_max_refused: float | None = 0.1
     advice_shield_particles: int = 200   # every k-th particle of the filter, k = N // this
+    # With a pilot who may fly another manoeuvre (the model's pilot_deviation_prob > 0) the advice is
+    # the tried manoeuvre of the best Q-hat - cost x risk whenever ABT's own choice is not already
+    # the least risky one. The risk is deviation_shield.py's exact two-step crash probability, at
+    # every k-th particle of the filter (k = N // deviation_shield_particles). The cost is what a
+    # crash forfeits: the -50,000 and the goal's +10,000. ABT samples a fatal pair of
+    # deviations a handful of times a step and its Q-hat near a slope is noise there (README,
+    # "A pilot who deviates"). None: off.
+    deviation_risk_cost: float | None = 60_000.0
+    deviation_shield_particles: int = 200
+    deviation_shield_margin_m: float = 10.0   # beyond the collision sphere: eq. 2's noise, unmodelled
     # The observation can fall where few of the step's episodes went (the pilot flew another action,
     # a surprise): the new root then holds a few dozen visits and the next advice would be argmax
     # over noise exactly when the aircraft is somewhere unexpected (a pilot-deviation flight: 16 visits
@@ -141,6 +151,8 @@ class OnlinePlanner:
                        root_particles=belief.sample(self.config.root_particles, self.rng))
         self.last_land_value = float("nan")  # Q(b, land) at the last decision of the landing problem
         self.shield_overrides = 0           # advice the no-fly-zone shield changed (_shielded)
+        self.risk_overrides = 0             # advice the deviation-risk rule changed (_risk_adjusted)
+        self.last_risks: np.ndarray | None = None   # deviation_shield risks [6] of the last decision
         # The belief and policy workers (step_workers.py), made at the first begin() and kept parked
         # between steps; a slot is None until then and after its worker hung or close().
         self._workers: list[StepWorker | None] = [None, None]
@@ -193,7 +205,29 @@ class OnlinePlanner:
             self.last_land_value = self._refusable_land_value(q, counts, q_best)
             if self.last_land_value >= q_best:
                 return self.problem.land_index
-        return self._shielded(best)
+        return self._shielded(self._risk_adjusted(best))
+
+    def _risk_adjusted(self, best: int) -> int:
+        """`best`, or, when another tried manoeuvre is less risky under the model's pilot, the tried
+        manoeuvre of the best Q-hat - deviation_risk_cost x risk (see OnlineConfig)."""
+        cost = self.config.deviation_risk_cost
+        risks_of = getattr(self.problem, "manoeuvre_risks", None)
+        self.last_risks = None
+        if cost is None or risks_of is None or best >= self.problem.num_actions \
+                or self.problem.config.pilot_deviation_prob <= 0.0:
+            return best
+        stride = max(1, self.belief.particles.shape[0] // self.config.deviation_shield_particles)
+        risks = risks_of(self.belief.particles[::stride], self.belief.weights[::stride],
+                         self.config.deviation_shield_margin_m)
+        self.last_risks = risks
+        q, counts = self.abt.action_values()
+        tried = np.flatnonzero(counts[:self.problem.num_actions] > 0)
+        risk = risks[self.problem.action_ids[tried]]
+        if best not in tried or risks[self.problem.action_ids[best]] <= risk.min() + 1e-9:
+            return best
+        choice = int(tried[np.argmax(q[tried] - cost * risk)])
+        self.risk_overrides += int(choice != best)
+        return choice
 
     def _shielded(self, best: int) -> int:
         """`best`, or the best-valued manoeuvre the no-fly-zone shield accepts at all but

@@ -27,6 +27,7 @@ import numpy as np
 from planners.abt.observation_index import LINEAR_LOOKUP_MAX, tree_nodes
 from planners.heli.config import HeliPOMDPConfig, SteeringParams
 from planners.heli.descent import ActionStats, Grouping, Scratch, StepModel, descend_kernel
+from planners.heli.deviation_shield import manoeuvre_risks
 from planners.heli.guide import GuideTable
 from planners.heli.kernels import (OUTCOME_NAMES, STEP_PARAMS_DTYPE, hit_codes, policy_kernel, rollout_kernel,
                                    shield_refusals, step_kernel)
@@ -107,7 +108,7 @@ class HeliPOMDP:
         self._rates = self.model.vehicle.rates()
         self._ctrl_sigma = self.model.noise.control_sigmas()
         self._obs_sigma = self.model.noise.observation_sigmas()
-        self._P = self.steering.packed(self.model.vehicle)
+        self._P = self.steering.packed(self.model.vehicle, deviating=self.config.pilot_deviation_prob > 0.0)
         self._L = locator_arrays(world, self.landing_zone_id if self.landing else None)
         self._rollout_rng = np.random.default_rng(rollout_seed)
         self.rollout_steps = 0       # model steps simulated inside heuristic_value (ABT does not see them)
@@ -285,6 +286,14 @@ class HeliPOMDP:
         self._check_zones()
         circ, offs = self._W[11], self._W[13]
         return circ.shape[0] + offs.shape[0] - 1 > 0
+
+    def manoeuvre_risks(self, states: np.ndarray, weights: np.ndarray, margin_m: float) -> np.ndarray:
+        """deviation_shield.manoeuvre_risks [6, by Action value] under this model's pilot, a hit being
+        a terrain clearance below the collision sphere + `margin_m`."""
+        z, n0, e0, cell = self._W[:4]
+        v = self.model.vehicle
+        return manoeuvre_risks(states, weights, self._rates, v.dt_s, v.v_max, self.config.pilot_deviation_prob,
+                               (z, n0, e0, cell), v.radius_m + margin_m)
 
     def shield_refused(self, states: np.ndarray, index: int) -> np.ndarray:
         """Per state, whether the no-fly-zone shield of the rollouts (steering.zone_shield) refuses

@@ -33,6 +33,7 @@ from scenarios.terrain import bilinear_at
 
 ACCELERATE, DECELERATE, CLIMB, DESCEND, TURN_LEFT, TURN_RIGHT, HOLD, LAND = range(8)
 LANDING_FAR_M = 2000.0  # beyond this the landing approach cruises like navigation
+OVERSHOOT_FAN_RAD = np.radians(15.0)  # the spacing of the rays of overshoot_ground
 
 # The kernels' world arrives as tuples (as in kernels.py): T the terrain raster (z, n0, e0, cell); L the
 # target landing zone's locator (scenarios.lz_locator arrays x0, y0, cell, nx, ny, start, tri, xy; empty
@@ -227,7 +228,11 @@ def steer_plan(n, e, h, yaw, v, tn, te, th, landing, can_land, capture, T, L, P)
     moving = v >= 0.5
     if agl < floor_clear:
         return CLIMB
-    alt_des = desired_altitude(n, e, ground, dn, de, d, th, landing, T, P)
+    # A pilot who may fly another manoeuvre than advised can carry the aircraft past the touchdown
+    # point (a brake flown as a hold or an accelerate, seen by the belief a step late): until it is
+    # at rest over the zone, the approach also clears the ground beyond the point (config.SteeringParams).
+    overshoot = P.overshoot if landing and not (slow and over_zone(L, n, e)) else 0.0
+    alt_des = desired_altitude(n, e, ground, dn, de, d, th, landing, overshoot, T, P)
     s = Situation(n, e, h, yaw, v, ground, agl, d, herr, turn, slow, moving, floor_clear, h - alt_des,
                   dt * v if moving else hop)
     if landing and d < LANDING_FAR_M:
@@ -236,9 +241,10 @@ def steer_plan(n, e, h, yaw, v, tn, te, th, landing, can_land, capture, T, L, P)
 
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")
-def desired_altitude(n, e, ground, dn, de, d, th, landing, T, P):
+def desired_altitude(n, e, ground, dn, de, d, th, landing, overshoot, T, P):
     """The highest surface on the way to the target plus the clearance (shrinking to the final one
-    on the landing approach), and at least the target's altitude."""
+    on the landing approach), and at least the target's altitude; with `overshoot` > 0 also the
+    surface up to that far beyond the target on the same course plus the safety floor."""
     sample = P.sample
     clear = P.cruise_clear
     if landing:
@@ -256,7 +262,27 @@ def desired_altitude(n, e, ground, dn, de, d, th, landing, T, P):
         while x <= window:
             alt_des = max(alt_des, ground_at(T, n + x * cb, e + x * sb) + clear)
             x += sample
+        if overshoot > 0.0:
+            alt_des = max(alt_des, overshoot_ground(n, e, cb, sb, x, d + overshoot, T, P) + P.safety_clear)
     return alt_des
+
+
+@njit(cache=True, fastmath=FASTMATH, inline="always")
+def overshoot_ground(n, e, cb, sb, start, end, T, P):
+    """The highest surface from `start` to `end` metres along the course (cos, sin = cb, sb) and on
+    rays 15 and 30 degrees either side of it: an overshoot flown with a turn or two by mistake, or
+    from a track beside the course, fans out."""
+    top = -np.inf
+    for k in range(-2, 3):
+        c = np.cos(k * OVERSHOOT_FAN_RAD)
+        sn = np.sin(k * OVERSHOOT_FAN_RAD)
+        rb = cb * c - sb * sn
+        rs = sb * c + cb * sn
+        x = start
+        while x <= end:
+            top = max(top, ground_at(T, n + x * rb, e + x * rs))
+            x += P.sample
+    return top
 
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")
