@@ -22,8 +22,8 @@ normalised squared residual exceeds `outlier_chi2` (the log-likelihood is -chi2/
 tempered -- the likelihood is raised to the largest power beta in (0, 1] that keeps the effective
 sample size at least `outlier_min_ess_fraction * N` (bisection) -- so one observation cannot collapse
 the belief, and `outlier_reseed_fraction` of the particles are re-seeded around the observation
-(position and heading drawn from the sensor noise, the other components copied from random
-particles), so a real jump is followed within a few updates while a glitch is forgotten (the
+(position and heading drawn from the sensor noise, the speed uniform over [0, v_max], the other
+components copied from random particles), so a real jump is followed within a few updates while a glitch is forgotten (the
 re-seeded particles do not explain the next observations and die out).
 """
 from __future__ import annotations
@@ -288,6 +288,10 @@ class SIRBelief:
         fresh = donors.copy()
         fresh[:, [NORTH, EAST, ALT, YAW]] = obs + self.rng.standard_normal((count, 4)) * self._obs_sigma
         fresh[:, YAW] = wrap_angle(fresh[:, YAW])
+        # The speed is not observed: an observation no particle explains is often a speed the belief
+        # never considered (a pilot who accelerated twice where the advice braked), so the re-seeded
+        # particles try every speed and the next fix picks the one that moved as the aircraft did.
+        fresh[:, SPEED] = self.rng.uniform(0.0, self.model.vehicle.v_max, count)
         self.particles[rows] = fresh
         return count
 

@@ -129,15 +129,16 @@ def test_the_shield_weighs_the_belief(clean_zones):
 
 def test_the_mission_counts_the_shields_changes_across_its_planners():
     """A mission replaces its planner at each new mission action: the count survives it (reported
-    as the run's event 'advice changed by the no-fly-zone shield: N')."""
+    as the run's events 'advice changed by the no-fly-zone shield: N' and '... by the deviation-risk rule: N')."""
     from types import SimpleNamespace
 
     from planners.heli.agent import MissionAgent
 
     closed = []
     agent = MissionAgent.__new__(MissionAgent)      # only the counting part of an agent
-    agent._shielded_before, agent.planner = 0, SimpleNamespace(shield_overrides=2, close=lambda: closed.append(1))
+    agent._shielded_before, agent._risk_adjusted_before = 0, 0
+    agent.planner = SimpleNamespace(shield_overrides=2, risk_overrides=4, close=lambda: closed.append(1))
     agent._drop_planner()
-    assert agent.planner is None and closed == [1] and agent.shield_overrides == 2
-    agent.planner = SimpleNamespace(shield_overrides=3, close=lambda: None)
-    assert agent.shield_overrides == 5
+    assert agent.planner is None and closed == [1] and agent.shield_overrides == 2 and agent.risk_overrides == 4
+    agent.planner = SimpleNamespace(shield_overrides=3, risk_overrides=1, close=lambda: None)
+    assert agent.shield_overrides == 5 and agent.risk_overrides == 5

@@ -259,3 +259,21 @@ def test_the_jitter_kernel_is_numpys_regularisation_bit_for_bit():
     assert np.array_equal(got, expected)
     assert (got[:, 4] == 0.0).any() and (got[:, 4] == v_max).any()
     assert np.abs(got[:, 3]).max() <= np.pi and np.array_equal(got[:, 5:], particles[idx, 5:])
+
+
+def test_a_speed_the_belief_never_considered_is_found_after_the_outlier():
+    """The pilot accelerated twice from rest where the advice braked (the belief propagated the
+    advice, so it holds 0 m/s while the truth flies 40 m/s). The next fixes are outliers. The
+    re-seeded particles try every speed (it is not observed), and by the sixth fix after the two
+    deviations the belief flies as the aircraft does. Re-seeds that copied the particles' speed, as
+    before, kept about 0 m/s, and this test failed on that code."""
+    for seed in (11, 12, 13):
+        rng = np.random.default_rng(seed)
+        truth = make_state(0.0, 0.0, 600.0, 0.3, 0.0, 100.0, 800.0)[None, :]
+        belief = SIRBelief.around(MODEL, truth[0], BeliefConfig(num_particles=2000), rng=np.random.default_rng(seed))
+        for flown, advised in ((0, 1), (0, 1), (2, 2), (2, 2), (2, 2), (2, 2), (2, 2), (2, 2)):
+            truth = MODEL.step(truth, flown, rng)                 # 0 accelerate, 1 decelerate, 2 climb
+            belief.propagate(advised)
+            belief.update(MODEL.observe(truth, rng)[0])
+        assert abs(belief.mean()[4] - truth[0, 4]) < 5.0 and truth[0, 4] > 30.0
+        assert np.hypot(*(belief.mean()[:2] - truth[0, :2])) < 30.0

@@ -75,13 +75,18 @@ class OnlineConfig:
     advice_shield_max_refused: float | None = 0.1
     advice_shield_particles: int = 200   # every k-th particle of the filter, k = N // this
     # With a pilot who may fly another manoeuvre (the model's pilot_deviation_prob > 0) the advice is
-    # the tried manoeuvre of the best Q-hat - cost x risk whenever ABT's own choice is not already
-    # the least risky one. The risk is deviation_shield.py's exact two-step crash probability, at
-    # every k-th particle of the filter (k = N // deviation_shield_particles). The cost is what a
-    # crash forfeits: the -50,000 and the goal's +10,000. ABT samples a fatal pair of
-    # deviations a handful of times a step and its Q-hat near a slope is noise there (README,
-    # "A pilot who deviates"). None: off.
+    # the tried manoeuvre of the best Q-hat - cost x risk whenever ABT's own choice is riskier than
+    # the least risky tried one by more than deviation_risk_slack. The risk is deviation_shield.py's
+    # exact crash probability with deviations at three steps in a row, at every k-th particle of the
+    # filter (k = N // deviation_shield_particles). The cost is what a crash forfeits: the -50,000
+    # and the goal's +10,000. ABT samples a fatal run of deviations a handful of times a step, so
+    # its Q-hat near a slope is noise there (README, "A pilot who deviates"). Without the slack
+    # (any difference traded at 60,000) the rule held the aircraft at rest wherever moving on
+    # carried a few tenths of a percent more risk. That was 4 of 9 flights at 0.2 against
+    # 12 of 20 without the rule: a hovering aircraft meets as many deviations as a moving one.
+    # None: off.
     deviation_risk_cost: float | None = 60_000.0
+    deviation_risk_slack: float = 0.02
     deviation_shield_particles: int = 200
     deviation_shield_margin_m: float = 10.0   # beyond the collision sphere: eq. 2's noise, unmodelled
     # The observation can fall where few of the step's episodes went (the pilot flew another action,
@@ -223,7 +228,7 @@ class OnlinePlanner:
         q, counts = self.abt.action_values()
         tried = np.flatnonzero(counts[:self.problem.num_actions] > 0)
         risk = risks[self.problem.action_ids[tried]]
-        if best not in tried or risks[self.problem.action_ids[best]] <= risk.min() + 1e-9:
+        if best not in tried or risks[self.problem.action_ids[best]] <= risk.min() + self.config.deviation_risk_slack:
             return best
         choice = int(tried[np.argmax(q[tried] - cost * risk)])
         self.risk_overrides += int(choice != best)
