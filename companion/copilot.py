@@ -615,7 +615,12 @@ class Copilot:
             config=self.config, options=self.options, advice_every=self.publisher.advice_every, stats=self.stats,
             rejected=self.observer.state.rejected, link=self.link, victims=self.world.victims,
             zone_names=self.mission.zone_names(), guide=self.agent.guide if self.agent is not None else None,
-            record=self.record))
+            record=self.record, advice_overrides=self._advice_overrides()))
+
+    def _advice_overrides(self) -> dict:
+        if self.agent is None:
+            return {}
+        return {"no_fly_zone_shield": self.agent.shield_overrides, "deviation_risk": self.agent.risk_overrides}
 
     def write_summary(self, force: bool = False) -> None:
         if self._summary_file.due(force):

@@ -81,6 +81,9 @@ class SummaryInputs:
     zone_names: list
     guide: object                  # the agent's mission guide (None without an agent)
     record: MissionRecord
+    # Advice the planner's rules changed (MissionAgent.shield_overrides, .risk_overrides), in the
+    # agent of the summary's time: {"no_fly_zone_shield": n, "deviation_risk": m}.
+    advice_overrides: dict = field(default_factory=dict)
 
 
 def _settings(run: SummaryInputs) -> dict:
@@ -108,7 +111,7 @@ def _mission_report(run: SummaryInputs) -> dict:
             "roadmap_seed": int(o.roadmap.config.seed) if roadmap and o.roadmap is not None else None,
             "mission_solver": o.mission_solver if roadmap else None, "region": o.region_mode,
             "policy_versions": int(getattr(guide, "policy_version", 0)), "victim_chosen": run.record.victim_chosen,
-            "approach_steps": run.record.approach.steps}
+            "approach_steps": run.record.approach.steps, "advice_overrides": dict(run.advice_overrides)}
 
 
 def run_summary(run: SummaryInputs) -> dict:

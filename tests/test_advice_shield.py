@@ -142,3 +142,14 @@ def test_the_mission_counts_the_shields_changes_across_its_planners():
     assert agent.planner is None and closed == [1] and agent.shield_overrides == 2 and agent.risk_overrides == 4
     agent.planner = SimpleNamespace(shield_overrides=3, risk_overrides=1, close=lambda: None)
     assert agent.shield_overrides == 5 and agent.risk_overrides == 5
+
+
+def test_the_companions_summary_reports_both_rules_counts():
+    """sm2p fly/companion's summary JSON: advice_overrides from the agent of the moment."""
+    from types import SimpleNamespace
+
+    from companion.copilot import Copilot
+
+    live = SimpleNamespace(agent=SimpleNamespace(shield_overrides=2, risk_overrides=7))
+    assert Copilot._advice_overrides(live) == {"no_fly_zone_shield": 2, "deviation_risk": 7}
+    assert Copilot._advice_overrides(SimpleNamespace(agent=None)) == {}
