@@ -8,7 +8,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from planners.heli.config import HeliPOMDPConfig
+from planners.heli.config import HeliPOMDPConfig, SteeringParams
 from planners.heli.deviation_shield import RECOVERIES, manoeuvre_risks
 from planners.heli.online import OnlineConfig, OnlinePlanner
 from planners.heli.problem import HeliPOMDP
@@ -127,6 +127,10 @@ def test_the_belief_average_is_weighted():
     assert got == pytest.approx(0.75 * low, abs=1e-12)
 
 
+def test_the_rule_is_off_by_default():
+    assert OnlineConfig().deviation_risk_cost is None and SteeringParams().deviation_overshoot_m == 0.0
+
+
 def _planner_stub(risks, q, counts, p=0.2, cost=60_000.0):
     problem = SimpleNamespace(num_actions=6, action_ids=np.arange(6), config=SimpleNamespace(pilot_deviation_prob=p),
                               manoeuvre_risks=lambda states, weights, margin: np.asarray(risks, dtype=float))
@@ -165,10 +169,11 @@ def landing():
     tn, te, _ = guide.leg.points[-1]
     act = guide.mission_action(np.array([[tn, te, 500.0, 0.0, 0.0, 80.0, 800.0]]))
 
-    def problem(p):
+    def problem(p, overshoot=500.0):
         return HeliPOMDP(w, guide.table(act), landing_zone_id=guide.leg.zone_id,
-                         config=HeliPOMDPConfig(pilot_deviation_prob=p))
-    return w, (tn, te), problem(0.0), problem(0.1)
+                         config=HeliPOMDPConfig(pilot_deviation_prob=p),
+                         steering=SteeringParams(deviation_overshoot_m=overshoot))
+    return w, (tn, te), problem(0.0), problem(0.1), problem(0.1, 0.0)
 
 
 def _fan_top(w, n, e, tn, te, start, end):
@@ -180,11 +185,11 @@ def _fan_top(w, n, e, tn, te, start, end):
 
 
 def test_the_landing_approach_clears_the_ground_beyond_the_zone_with_a_deviating_pilot(landing):
-    """Scenario 1's zone lies on a slope that rises beyond it: 1.5 km out at 60 m/s the deviating
+    """With deviation_overshoot_m = 500 (off by default). Scenario 1's zone lies on a slope that rises beyond it: 1.5 km out at 60 m/s the deviating
     pilot's approach climbs to 50 m over the highest ground up to 500 m past the touchdown point
     (on the course and 15 or 30 degrees either side), the plain approach does not; high enough,
     both fly alike; at rest over the zone the floor is lifted and both descend."""
-    w, (tn, te), plain, deviating = landing
+    w, (tn, te), plain, deviating, default = landing
     n, e = -4042.0, -1257.0
     d = float(np.hypot(tn - n, te - e))
     first = 100.0 * np.floor((d + 100.0) / 100.0) + 100.0      # the first sample past the course's window
@@ -196,6 +201,7 @@ def test_the_landing_approach_clears_the_ground_beyond_the_zone_with_a_deviating
     assert floor > float(w.terrain.surface(tn, te)) + 100.0         # the slope beyond is what matters
     assert act(deviating, floor - 25.0) == Action.CLIMB
     assert act(plain, floor - 25.0) != Action.CLIMB
+    assert act(default, floor - 25.0) == act(plain, floor - 25.0)    # off by default (SteeringParams)
     assert act(deviating, floor + 40.0) == act(plain, floor + 40.0)
     ground = float(w.terrain.surface(tn, te))
     assert act(deviating, ground + 150.0, 0.0, (tn, te)) == act(plain, ground + 150.0, 0.0, (tn, te)) == Action.DESCEND

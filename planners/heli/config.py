@@ -126,12 +126,13 @@ class SteeringParams:
     # collision sphere) from every zone on its heading, and at rest holds (decelerate: no speed noise)
     # rather than creep on the noise toward one within two creep steps.
     zone_keep_m: float = 50.0
-    # With a pilot who may deviate (HeliPOMDPConfig.pilot_deviation_prob > 0) the landing approach
-    # keeps the safety floor over the ground up to this far beyond the touchdown point on its
-    # course until it is at rest over the zone, and then descends on the spot. A brake flown as an
-    # accelerate at 20 m/s, seen a step late, carries the aircraft 300-600 m past the point before it
-    # can stop; scenario 1's zone lies on a slope that rises 100-150 m within 400-600 m beyond it.
-    deviation_overshoot_m: float = 500.0
+    # > 0, with a pilot who may deviate (HeliPOMDPConfig.pilot_deviation_prob > 0): the landing
+    # approach keeps the safety floor over the ground up to this far beyond the touchdown point on
+    # its course until it is at rest over the zone, and then descends on the spot. A brake flown as
+    # an accelerate at 20 m/s, seen a step late, carries the aircraft 300-600 m past the point before
+    # it can stop; scenario 1's zone lies on a slope that rises 100-150 m within 400-600 m beyond it.
+    # Off by default: 500 m was measured with the deviation-risk rule and not better (README).
+    deviation_overshoot_m: float = 0.0
 
     def packed(self, vehicle: VehicleParams, deviating: bool = False) -> np.void:
         p = np.zeros(1, STEERING_DTYPE)[0]

@@ -74,18 +74,17 @@ class OnlineConfig:
     # (README, "The same shield on the advice"). None: off.
     advice_shield_max_refused: float | None = 0.1
     advice_shield_particles: int = 200   # every k-th particle of the filter, k = N // this
-    # With a pilot who may fly another manoeuvre (the model's pilot_deviation_prob > 0) the advice is
-    # the tried manoeuvre of the best Q-hat - cost x risk whenever ABT's own choice is riskier than
-    # the least risky tried one by more than deviation_risk_slack. The risk is deviation_shield.py's
-    # exact crash probability with deviations at three steps in a row, at every k-th particle of the
-    # filter (k = N // deviation_shield_particles). The cost is what a crash forfeits: the -50,000
-    # and the goal's +10,000. ABT samples a fatal run of deviations a handful of times a step, so
-    # its Q-hat near a slope is noise there (README, "A pilot who deviates"). Without the slack
-    # (any difference traded at 60,000) the rule held the aircraft at rest wherever moving on
-    # carried a few tenths of a percent more risk. That was 4 of 9 flights at 0.2 against
-    # 12 of 20 without the rule: a hovering aircraft meets as many deviations as a moving one.
-    # None: off.
-    deviation_risk_cost: float | None = 60_000.0
+    # Off by default (None): measured, and not better (README, "A pilot who deviates, measured").
+    # With a cost, and a pilot who may fly another manoeuvre (the model's pilot_deviation_prob > 0),
+    # the advice is the tried manoeuvre of the best Q-hat - cost x risk whenever ABT's own choice is
+    # riskier than the least risky tried one by more than deviation_risk_slack. The risk is
+    # deviation_shield.py's exact crash probability with deviations at three steps in a row, at
+    # every k-th particle of the filter (k = N // deviation_shield_particles). ABT samples a fatal
+    # run of deviations only a handful of times a step. 60,000 (what a crash forfeits: the -50,000
+    # and the goal's +10,000) is the cost that was measured. The slack is there because, without it,
+    # the rule held the aircraft at rest wherever moving on carried slightly more risk, and a
+    # hovering aircraft meets as many deviations as a moving one.
+    deviation_risk_cost: float | None = None
     deviation_risk_slack: float = 0.02
     deviation_shield_particles: int = 200
     deviation_shield_margin_m: float = 10.0   # beyond the collision sphere: eq. 2's noise, unmodelled
