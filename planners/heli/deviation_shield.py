@@ -1,25 +1,25 @@
-"""The crash risk of each manoeuvre under a pilot who may fly another one, two steps deep, exactly.
+"""The crash risk of each manoeuvre under a pilot who may fly another one, three steps deep, exactly.
 
-ABT prices a deviation of the pilot only through the episodes that happened to sample one, and a
-fatal pair of deviations (a brake flown as an accelerate, then a climb flown as a turn, in front
-of a slope) comes about once in 600 steps at 0.2: a step's 10,000 episodes see it a handful of
-times, and the advice near rising ground is then an argmax over noise (README, "A pilot who
-deviates"). Here the risk is enumerated instead of sampled.
+ABT prices a deviation of the pilot only through the episodes that happened to sample one, so a fatal
+run of deviations (a brake flown as an accelerate, then a climb flown as a turn, in front of a slope)
+is seen a handful of times a step and the advice near rising ground is an argmax over noise there
+(README, "A pilot who deviates"). Here the risk is enumerated instead of sampled.
 
 For a state s and an advised manoeuvre a, with the pilot model of sim_bridge/pilot.py (the advice
 flown w.p. 1 - p, else one of the other five uniformly):
 
-    risk(s, a)  = sum over flown f of P(f | a) * node(eq2(s, f))
-    node(s1)    = 1 if s1 hits the terrain, else min over advice b of sum over flown g of
-                  P(g | b) * leaf(eq2(s1, g))
-    leaf(s2)    = 1 if s2 hits the terrain or no exact two-step recovery from it (climb, brake,
-                  turn either way, then climb; or brake twice) stays clear, else 0
+    risk(s, a)  = sum over flown f of P(f | a) * middle(eq2(s, f))
+    middle(s1)  = 1 if s1 hits the terrain, else min over advice b of sum over flown g of
+                  P(g | b) * last(eq2(s1, g))
+    last(s2)    = the same one level down, with leaf in place of last
+    leaf(s3)    = 1 if s3 hits the terrain or no exact three-step recovery from it (climb, brake or
+                  turn either way, then climb twice; or brake twice, then climb) stays clear, else 0
 
-so risk is the probability of a crash when the pilot may deviate at this step and the next one and
-the advice after that is the best recovery. Steps are eq. 2 without its control noise; a hit is a
-terrain clearance (the model's tangent-plane distance) below the collision sphere plus
-`margin_m`, which stands for that noise (sigma 2.5 m a step vertically). Obstacles and no-fly zones
-are left to the tree and the no-fly-zone shield: every failure of the 0.2 flights was terrain.
+so risk is the probability of a crash when the pilot may deviate at this step and the two after it,
+each advised for the best recovery. Steps are eq. 2 without its control noise; a hit is a terrain
+clearance (the model's tangent-plane distance) below the collision sphere plus `margin_m`, which
+stands for that noise. Obstacles and no-fly zones are left to the tree and the no-fly-zone shield:
+every failure of the 0.2 flights was terrain.
 """
 from __future__ import annotations
 
@@ -81,12 +81,12 @@ def _leaf(s, rates, dt, vmax, T, limit, recoveries, x, y):
 
 
 @njit(cache=True, fastmath=FASTMATH)
-def _last(s, rates, dt, vmax, p, T, limit, recoveries, scratch):
+def _last(s, rates, dt, vmax, p, T, limit, recoveries, scratch, children):
     """The last deviation: min over advice of the flown mix of leaves."""
     if _hits(s, T, limit):
         return 1.0
     nxt, x, y = scratch[0:1], scratch[1:2], scratch[2:3]
-    child = np.empty(MANOEUVRES)
+    child = children[1]
     for g in range(MANOEUVRES):
         _step(s, nxt, g, rates, dt, vmax)
         child[g] = _leaf(nxt, rates, dt, vmax, T, limit, recoveries, x, y)
@@ -94,15 +94,15 @@ def _last(s, rates, dt, vmax, p, T, limit, recoveries, scratch):
 
 
 @njit(cache=True, fastmath=FASTMATH)
-def _middle(s, rates, dt, vmax, p, T, limit, recoveries, scratch):
+def _middle(s, rates, dt, vmax, p, T, limit, recoveries, scratch, children):
     """The deviation before the last: min over advice of the flown mix of _last."""
     if _hits(s, T, limit):
         return 1.0
     nxt = scratch[3:4]
-    child = np.empty(MANOEUVRES)
+    child = children[0]
     for g in range(MANOEUVRES):
         _step(s, nxt, g, rates, dt, vmax)
-        child[g] = _last(nxt, rates, dt, vmax, p, T, limit, recoveries, scratch)
+        child[g] = _last(nxt, rates, dt, vmax, p, T, limit, recoveries, scratch, children)
     return _best_advice(child, p)
 
 
@@ -115,12 +115,13 @@ def node_risks(states, rates, dt, vmax, p, T, limit, recoveries, out):
     src = np.empty((1, d))
     s1 = np.empty((1, d))
     scratch = np.empty((4, d))
+    children = np.empty((2, MANOEUVRES))   # the flown mixes of _middle and _last, one level each
     for k in range(states.shape[0]):
         for c in range(d):
             src[0, c] = states[k, c]
         for f in range(MANOEUVRES):
             _step(src, s1, f, rates, dt, vmax)
-            out[k, f] = _middle(s1, rates, dt, vmax, p, T, limit, recoveries, scratch)
+            out[k, f] = _middle(s1, rates, dt, vmax, p, T, limit, recoveries, scratch, children)
 
 
 def manoeuvre_risks(states: np.ndarray, weights: np.ndarray, rates: np.ndarray, dt: float, v_max: float,
