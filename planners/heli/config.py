@@ -131,17 +131,8 @@ class SteeringParams:
     # its course until it is at rest over the zone, and then descends on the spot. A brake flown as
     # an accelerate at 20 m/s, seen a step late, carries the aircraft 300-600 m past the point before
     # it can stop; scenario 1's zone lies on a slope that rises 100-150 m within 400-600 m beyond it.
-    # On with the landing floors below (measured together: README, "A pilot who deviates, measured").
-    deviation_overshoot_m: float = 500.0
-    # With a pilot who may deviate, the landing keeps a descend flown by mistake clear of the ground:
-    # one descend is 30 m, the sphere 10 m and the climb noise 2.5 m a step, so at 45 m over the zone it
-    # leaves 5 m. The final floor (the approach's last metres and at rest over the zone) rises to
-    # this, the height the touchdown settles at to this + 10 m, and the rollouts land up to
-    # `deviation_land_agl_m` (the land's limit is 75 m; the real decision is HeliPOMDP.land_value's,
-    # with its own margin). Without it a flight at 0.2 spent about one step hovering or landing
-    # at 14-40 m, where the pilot's descend by mistake (0.04 a step at 0.2) is fatal.
-    deviation_final_floor_m: float = 45.0
-    deviation_land_agl_m: float = 70.0
+    # Off by default: 500 m was measured with the deviation-risk rule and not better (README).
+    deviation_overshoot_m: float = 0.0
 
     def packed(self, vehicle: VehicleParams, deviating: bool = False) -> np.void:
         p = np.zeros(1, STEERING_DTYPE)[0]
@@ -152,20 +143,19 @@ class SteeringParams:
         p["turn"] = np.radians(vehicle.turn_rate_deg)
         p["radius"] = vehicle.radius_m
         p["cruise_clear"] = self.cruise_clearance_m
-        final_floor = max(self.final_floor_m, self.deviation_final_floor_m) if deviating else self.final_floor_m
-        p["final_clear"] = max(self.final_clearance_m, final_floor + 10.0) if deviating else self.final_clearance_m
+        p["final_clear"] = self.final_clearance_m
         p["final_radius"] = self.final_radius_m
         p["lookahead"] = self.lookahead_m
         p["sample"] = self.sample_m
         p["heading_tol"] = np.radians(self.heading_tol_deg)
         p["alt_tol"] = self.alt_tol_m
         p["speed_tol"] = self.speed_tol_mps
-        p["land_agl"] = max(self.land_agl_m, self.deviation_land_agl_m) if deviating else self.land_agl_m
+        p["land_agl"] = self.land_agl_m
         p["land_speed"] = self.land_speed_mps
         p["safety_clear"] = self.safety_clearance_m
         p["stop_turn"] = np.radians(self.stop_turn_deg)
         p["cruise_speed"] = min(self.cruise_speed_mps, vehicle.v_max)
-        p["final_floor"] = final_floor
+        p["final_floor"] = self.final_floor_m
         p["final_floor_radius"] = self.final_floor_radius_m
         p["creep"] = self.creep_speed_mps
         p["slow_hops"] = self.slow_approach_hops
