@@ -18,7 +18,7 @@ from numba import njit
 from scenarios.jit import FASTMATH
 from scenarios.no_fly import ZoneSet
 from scenarios.obstacles import ObstacleSet
-from scenarios.terrain import Terrain
+from scenarios.terrain import Terrain, raster_cell
 from scenarios.terrain_bvh import TiledTerrainBVH
 
 
@@ -32,14 +32,8 @@ class Hit(IntEnum):
 @njit(cache=True, fastmath=FASTMATH, inline="always")
 def terrain_clearance_one(z, n0, e0, cell, n, e, h):
     """Distance from (n, e, h) to the tangent plane of the surface below it (sea surface at 0)."""
-    rows, cols = z.shape
     inv = 1.0 / cell
-    fi = min(max((n - n0) * inv, 0.0), rows - 1.000001)
-    fj = min(max((e - e0) * inv, 0.0), cols - 1.000001)
-    i = int(fi)
-    j = int(fj)
-    di = fi - i
-    dj = fj - j
+    i, j, di, dj = raster_cell(z, n0, e0, inv, n, e)
     z00, z01, z10, z11 = z[i, j], z[i, j + 1], z[i + 1, j], z[i + 1, j + 1]
     ground = (z00 * (1 - dj) + z01 * dj) * (1 - di) + (z10 * (1 - dj) + z11 * dj) * di
     if ground <= 0.0:  # over the sea: a flat surface at 0

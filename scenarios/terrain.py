@@ -38,16 +38,21 @@ class Raster:
 
 
 @njit(cache=True, fastmath=FASTMATH, inline="always")
-def bilinear_at(z, n0, e0, cell, north, east):
-    """Bilinear elevation at one point (for other compiled loops); off the raster reads the nearest edge."""
+def raster_cell(z, n0, e0, inv, north, east):
+    """The raster cell (i, j) holding a point and its fractional offsets (di, dj) in it; a point off
+    the raster is clamped to the nearest edge cell. `inv` is 1 / cell."""
     rows, cols = z.shape
-    inv = 1.0 / cell
     fi = min(max((north - n0) * inv, 0.0), rows - 1.000001)
     fj = min(max((east - e0) * inv, 0.0), cols - 1.000001)
     i = int(fi)
     j = int(fj)
-    di = fi - i
-    dj = fj - j
+    return i, j, fi - i, fj - j
+
+
+@njit(cache=True, fastmath=FASTMATH, inline="always")
+def bilinear_at(z, n0, e0, cell, north, east):
+    """Bilinear elevation at one point (for other compiled loops); off the raster reads the nearest edge."""
+    i, j, di, dj = raster_cell(z, n0, e0, 1.0 / cell, north, east)
     a = z[i, j] * (1 - dj) + z[i, j + 1] * dj
     b = z[i + 1, j] * (1 - dj) + z[i + 1, j + 1] * dj
     return a * (1 - di) + b * di
@@ -65,17 +70,11 @@ def raster_bilinear(z, n0, e0, cell, north, east):
 @njit(cache=True, fastmath=FASTMATH)
 def raster_gradient(z, n0, e0, cell, north, east):
     """d(elevation)/d(north), d(elevation)/d(east) of the bilinear surface at many points."""
-    rows, cols = z.shape
     gn = np.empty(north.shape[0])
     ge = np.empty(north.shape[0])
     inv = 1.0 / cell
     for k in range(north.shape[0]):
-        fi = min(max((north[k] - n0) * inv, 0.0), rows - 1.000001)
-        fj = min(max((east[k] - e0) * inv, 0.0), cols - 1.000001)
-        i = int(fi)
-        j = int(fj)
-        di = fi - i
-        dj = fj - j
+        i, j, di, dj = raster_cell(z, n0, e0, inv, north[k], east[k])
         gn[k] = ((z[i + 1, j] - z[i, j]) * (1 - dj) + (z[i + 1, j + 1] - z[i, j + 1]) * dj) * inv
         ge[k] = ((z[i, j + 1] - z[i, j]) * (1 - di) + (z[i + 1, j + 1] - z[i + 1, j]) * di) * inv
     return gn, ge
