@@ -185,10 +185,11 @@ def _fan_top(w, n, e, tn, te, start, end):
 
 
 def test_the_landing_approach_clears_the_ground_beyond_the_zone_with_a_deviating_pilot(landing):
-    """With deviation_overshoot_m = 500 (off by default). Scenario 1's zone lies on a slope that rises beyond it: 1.5 km out at 60 m/s the deviating
-    pilot's approach climbs to 50 m over the highest ground up to 500 m past the touchdown point
-    (on the course and 15 or 30 degrees either side), the plain approach does not; high enough,
-    both fly alike; at rest over the zone the floor is lifted and both descend."""
+    """With deviation_overshoot_m = 500 (off by default). Scenario 1's zone lies on a slope that rises
+    beyond it: 1.5 km out at 60 m/s the deviating pilot's approach climbs to 50 m over the highest
+    ground up to 500 m past the touchdown point (on the course and 15 or 30 degrees either side), the
+    plain approach does not; high enough, both fly alike; at rest over the zone the floor is lifted
+    and both descend."""
     w, (tn, te), plain, deviating, default = landing
     n, e = -4042.0, -1257.0
     d = float(np.hypot(tn - n, te - e))
