@@ -18,6 +18,7 @@ os.environ["NUMBA_CACHE_DIR"] = NUMBA_CACHE
 atexit.register(shutil.rmtree, NUMBA_CACHE, True)
 
 REPO = Path(__file__).resolve().parents[1]
+COMPILED_AT_COLLECTION = pytest.StashKey[list]()
 REAL_TERRAIN = REPO.parent / "shared" / "data" / "corsica_terrain" / "corsica_lonlat.obj"
 
 
@@ -30,11 +31,30 @@ def _isolated_cache(tmp_path_factory):
     yield
 
 
+def pytest_configure(config):
+    config.addinivalue_line("markers", "first_in_run: runs before every other test of the run")
+
+
 def pytest_collection_modifyitems(config, items):
-    """Every test that reads ../shared (through the `real_terrain_path` fixture) is `real_terrain`."""
+    """Every test that reads ../shared (through the `real_terrain_path` fixture) is `real_terrain`.
+    Tests marked `first_in_run` run first: the cold-cache boot test compiles the planner's kernels into
+    the run's numba cache while it is still empty, and the rest of the suite loads them."""
     for item in items:
         if "real_terrain_path" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.real_terrain)
+    items.sort(key=lambda item: item.get_closest_marker("first_in_run") is None)    # a stable sort
+
+
+def pytest_collection_finish(session):
+    # What collection compiled (it must compile nothing: the cold-cache boot test, first in the run,
+    # compiles into this cache for the whole suite and asserts that it was empty).
+    session.config.stash[COMPILED_AT_COLLECTION] = sorted(p.name for p in Path(NUMBA_CACHE).rglob("*.nbi"))
+
+
+@pytest.fixture
+def compiled_at_collection(request) -> list[str]:
+    """numba index files in the run's cache when collection finished."""
+    return request.config.stash[COMPILED_AT_COLLECTION]
 
 
 @pytest.fixture(scope="session")

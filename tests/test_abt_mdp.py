@@ -3,6 +3,7 @@ brute force over rock tours, Tag's against value iteration on the exact transiti
 "hypothesis" leaf (planners/abt/hypothesis.py) against hand-computed returns."""
 
 import numpy as np
+import pytest
 
 from planners.abt.hypothesis import draw_hypotheses, hypothesis_rollouts
 from planners.abt.mdp import MDPOptions, solve_mdp
@@ -14,23 +15,28 @@ from planners.benchmarks.tag import Tag
 from rocksample_support import best_tour
 
 RS = RockSample()
-RS_MDP = solve_mdp(RS, np.random.default_rng(0))
 G = RS.discount
 
 
-def test_rocksample_values_equal_the_brute_force_tour():
+@pytest.fixture(scope="module")
+def rs_mdp():
+    """Solved when a test needs it, not at collection: nothing compiles before the run's first test."""
+    return solve_mdp(RS, np.random.default_rng(0))
+
+
+def test_rocksample_values_equal_the_brute_force_tour(rs_mdp):
     rng = np.random.default_rng(1)
-    assert RS_MDP.stochastic_pairs == 0  # RockSample's transitions are deterministic
+    assert rs_mdp.stochastic_pairs == 0  # RockSample's transitions are deterministic
     checked = 0
     for _ in range(60):
         x, y = int(rng.integers(0, 7)), int(rng.integers(0, 7))
         bits = rng.choice(8, size=int(rng.integers(0, 5)), replace=False)
         mask = int(sum(1 << int(b) for b in bits))
         state = np.array([[x, y, mask]], dtype=float)
-        assert abs(RS_MDP.value_of(RS, state)[0] - best_tour(RS, x, y, mask)) < 1e-5, (x, y, mask)
+        assert abs(rs_mdp.value_of(RS, state)[0] - best_tour(RS, x, y, mask)) < 1e-5, (x, y, mask)
         checked += 1
     assert checked == 60
-    assert RS_MDP.value_of(RS, np.array([[7.0, 3.0, 255.0]]))[0] == 0.0  # exited: terminal
+    assert rs_mdp.value_of(RS, np.array([[7.0, 3.0, 255.0]]))[0] == 0.0  # exited: terminal
 
 
 SMALL_TAG = Tag(floor=("...", ".#."))
@@ -66,22 +72,22 @@ def test_tag_values_match_value_iteration_on_the_exact_table():
     assert np.isclose(exact[same], 10.0) and np.argmax(learnt.q[same]) == tag_rules.TAG
 
 
-def test_a_true_hypothesis_rollout_returns_v_star():
+def test_a_true_hypothesis_rollout_returns_v_star(rs_mdp):
     rng = np.random.default_rng(3)
     states = RS.sample_initial_states(300, rng)
     states[:, 0], states[:, 1] = rng.integers(0, 7, 300), rng.integers(0, 7, 300)
-    greedy = np.argmax(RS_MDP.q, axis=1)
-    values, steps = hypothesis_rollouts(RS, RS_MDP, greedy, states, states.copy(), np.full(300, 200), rng)
+    greedy = np.argmax(rs_mdp.q, axis=1)
+    values, steps = hypothesis_rollouts(RS, rs_mdp, greedy, states, states.copy(), np.full(300, 200), rng)
     assert steps > 300
-    assert np.allclose(values, RS_MDP.value_of(RS, states), atol=1e-5)
+    assert np.allclose(values, rs_mdp.value_of(RS, states), atol=1e-5)
 
 
-def test_a_wrong_hypothesis_pays_for_the_bad_rock():
+def test_a_wrong_hypothesis_pays_for_the_bad_rock(rs_mdp):
     # At rock 0 (2, 0): the hypothesis says rock 0 alone is good, the state says none is. The
     # hypothesis's plan, sample then 5 steps east out, earns the state -10 + 10 * gamma^5.
-    greedy = np.argmax(RS_MDP.q, axis=1)
+    greedy = np.argmax(rs_mdp.q, axis=1)
     s, h = np.array([[2.0, 0.0, 0.0]]), np.array([[2.0, 0.0, 1.0]])
-    values, _ = hypothesis_rollouts(RS, RS_MDP, greedy, s, h, np.array([50]), np.random.default_rng(4))
+    values, _ = hypothesis_rollouts(RS, rs_mdp, greedy, s, h, np.array([50]), np.random.default_rng(4))
     assert np.isclose(values[0], -10 + 10 * G ** 5)
 
 
