@@ -1,6 +1,8 @@
 """Rewards and terminal conditions of the navigation and landing POMDPs on hand-made states."""
 from __future__ import annotations
 
+import pickle
+
 import numpy as np
 import pytest
 
@@ -110,6 +112,18 @@ def test_fuel_out_and_map_exit(world, guide):
     assert (out, term) == (OUT_MAP_EXIT, True)
     assert r == pytest.approx(-10.0 + 0.98 * p.value_to_go(nxt[None, :])[0])
     assert step_one(nav(world, guide, False, centre=(n + 1900.0, e)), edge, Action.ACCELERATE)[3] == OUT_NONE
+
+
+def test_a_pickled_problem_still_recentres_its_map(world, guide):
+    """A copy sent to another process (pickled) moves its local map as the original does: an unpickled
+    numpy record used to drop every write, so the copy kept its first map centre for ever."""
+    n, e = -6000.0, -9000.0
+    edge = make_state(n + 1900.0, e, 500.0, 0.0, 60.0, 80.0, 800.0)   # 300 m north: leaves a map centred at (n, e)
+    copy = pickle.loads(pickle.dumps(nav(world, guide, False, centre=(n, e))))
+    assert step_one(copy, edge, Action.ACCELERATE)[3] == OUT_MAP_EXIT
+    copy.recentre(n + 1900.0, e)
+    assert copy.local_centre == (n + 1900.0, e)
+    assert step_one(copy, edge, Action.ACCELERATE)[3] == OUT_NONE
 
 
 def test_land_success_and_failures(world, guide):

@@ -75,6 +75,13 @@ def guide_arrays(table: GuideTable) -> tuple:
     return (table.sites, table.targets, table.landing, table.ctg_steps)
 
 
+def _writable_record(record: np.void) -> np.void:
+    """A copy of a structured record that takes writes (a view into a one-element array)."""
+    holder = np.zeros(1, record.dtype)
+    holder[0] = record
+    return holder[0]
+
+
 class HeliPOMDP:
     state_dim = STATE_DIM
     observation_dim = OBS_DIM
@@ -118,6 +125,12 @@ class HeliPOMDP:
         start = world.start_state if local_centre is None else local_centre
         self.recentre(float(start[0]), float(start[1]))
         self.refresh_zones()
+
+    def __setstate__(self, state: dict) -> None:
+        # An unpickled np.void is a detached scalar: writes into it are silently lost, so a copy of the
+        # problem sent to another process could not recentre its map or take a new table. Each record
+        # is made a view of its own one-element array again, as _make_q and SteeringParams.packed make it.
+        self.__dict__.update({k: _writable_record(v) if isinstance(v, np.void) else v for k, v in state.items()})
 
     # ----- configuration that changes while flying ------------------------------------------
     def _make_q(self) -> np.void:
