@@ -11,7 +11,7 @@ from companion.cli import main  # noqa: E402
 from planners.benchmarks.abt_bench import AbtBenchOptions, run_abt_bench  # noqa: E402
 
 
-@pytest.mark.slow          # 18 s with its kernels compiled: the bench's 3 s heli section runs three times
+@pytest.mark.slow          # over 10 s even with its kernels compiled: the heli section grows three 3 s trees
 def test_bench_abt_prints_one_json_line(capsys):
     code = main(["bench", "abt", "--runs", "1", "--seconds-per-step", "0.02", "--max-steps", "2"])
     assert code == 0

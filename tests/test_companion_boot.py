@@ -95,7 +95,7 @@ def cold_numba_cache(tmp_path: Path) -> Path:
 
 def test_collecting_the_suite_compiles_nothing(compiled_at_collection):
     """A module that solves or simulates at import compiles before the first test, and the boot test
-    below would then compile everything a second time in a private cache (3 minutes of the suite)."""
+    below would then compile everything a second time in a private cache."""
     assert compiled_at_collection == []
 
 
